@@ -1,0 +1,185 @@
+"""One vehicle as a pure, deterministic object, and the thin node binding it to a bus.
+
+``Vehicle.step(t_ns, inbox)`` takes the frames received up to ``t_ns``, runs the
+coordination and path-following laws on the state at ``t_ns``, returns the nav
+message (when due, at ``clock.nav_rate_hz``) and the coordination frame (when
+due, every ``broadcast_period_s``), then integrates the state over one ``dt``
+with the input held. Nothing here reads a wall clock or a bus.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agents import dynamics
+from agents.control import Gains, path_following
+from agents.coordination import Coordinator
+from shoal import messages as m
+from shoal.bus import Bus
+from shoal.clock import s_to_ns
+from shoal.frame import CoordFrame, FrameError, decode_frame, encode_frame
+from shoal.keys import Keys
+from shoal.paths import build_path
+from shoal.scenario import Scenario, VehicleCfg
+
+# Nav values are quantised at the source: 1e-6 for metres, m/s, gamma, N; 1e-8 for
+# the quaternion, angles, rates and gamma-dot. Ground truth far finer than any
+# sensor, and it makes a 1000 s paper recording 2.4x smaller (8.4 -> 3.5 MB,
+# measured): full-precision float digits are incompressible noise.
+# Order: state (13), rpy (3), gamma, gamma_dot, e (3), |e|, p_d (3), tau (3).
+_NAV_SCALE = np.array(
+    [1e6] * 3 + [1e8] * 4 + [1e6] * 3 + [1e8] * 3 + [1e8] * 3 + [1e6, 1e8] + [1e6] * 10
+)
+
+
+@dataclass(slots=True)
+class StepOutput:
+    nav: m.Nav | None = None
+    tx: m.AcommsTx | None = None
+
+
+@dataclass(slots=True)
+class VehicleCounters:
+    steps: int = 0
+    frames_sent: int = 0
+    frames_used: int = 0
+    rejected: Counter = field(default_factory=Counter)
+
+
+class Vehicle:
+    def __init__(self, cfg: VehicleCfg, scn: Scenario) -> None:
+        self.id = cfg.id
+        self.model = dynamics.Model.from_params(scn.vehicle_params(cfg))
+        self.gains = Gains.from_cfg(scn.gains(cfg))
+        self.path = build_path(scn.paths[cfg.path], cfg.path_offset_m)
+        co = scn.coordination
+        self.v_L, self.v_L_dot = scn.fleet.speed, scn.fleet.speed_dot
+        self.coord = Coordinator(
+            co.law, co.k, scn.fleet.speed, co.assumed_delay_s, co.stale_after, cfg.hears
+        )
+        self.dt_ns = s_to_ns(scn.clock.dt_s)
+        self.dt_s = self.dt_ns * 1e-9
+        self.broadcast_ns = s_to_ns(co.broadcast_period_s)
+        self.nav_ns = s_to_ns(1.0 / scn.clock.nav_rate_hz)
+        q0 = dynamics.quat_from_rpy(*cfg.start_rpy_rad)
+        self.x: dynamics.State = (*cfg.start_position_m, *q0, *cfg.start_velocity_mps, 0.0, 0.0, 0.0)
+        self.gamma = float(cfg.gamma0)
+        self.t_ns = 0
+        self.seq = 0
+        self._next_tx_ns = 0
+        self._next_nav_ns = 0
+        self.counters = VehicleCounters()
+
+    # -- inputs -------------------------------------------------------------------
+    def receive(self, rx: m.AcommsRx) -> None:
+        """Take one received frame (strictly decoded; rejects are counted)."""
+        try:
+            frame = decode_frame(rx.frame)
+        except FrameError as exc:
+            self.counters.rejected[exc.kind] += 1
+            return
+        if frame.src != rx.src:
+            self.counters.rejected["src_mismatch"] += 1
+            return
+        if rx.vehicle_id != self.id:
+            self.counters.rejected["wrong_receiver"] += 1
+            return
+        if self.coord.receive(frame.src, frame.gamma, frame.t_ns, rx.t_ns):
+            self.counters.frames_used += 1
+        else:
+            self.counters.rejected["stale_or_not_neighbour"] += 1
+
+    # -- one step -----------------------------------------------------------------
+    def step(self, t_ns: int, inbox: list[m.AcommsRx] = ()) -> StepOutput:
+        if t_ns != self.t_ns:
+            raise ValueError(f"{self.id}: state is at {self.t_ns} ns, asked to step at {t_ns} ns")
+        for rx in inbox:
+            self.receive(rx)
+        x, gamma = self.x, self.gamma
+        v_r, n_active = self.coord.rate(t_ns, gamma)
+        pd, pd1, pd2 = self.path.eval(gamma)
+        tau_raw, e = path_following(x, pd, pd1, pd2, self.v_L, self.v_L_dot, self.gains, self.model)
+        tau = self.model.clip(tau_raw)
+
+        out = StepOutput()
+        if t_ns >= self._next_tx_ns:
+            frame = encode_frame(CoordFrame(self.id, self.seq, t_ns, gamma))
+            out.tx = m.AcommsTx(t_ns=t_ns, vehicle_id=self.id, frame=frame)
+            self.seq = (self.seq + 1) & 0xFFFFFFFF
+            self._next_tx_ns += self.broadcast_ns
+            self.counters.frames_sent += 1
+        if t_ns >= self._next_nav_ns:
+            out.nav = self._nav(t_ns, x, gamma, v_r, e, pd, tau, n_active)
+            self._next_nav_ns += self.nav_ns
+
+        self.x = dynamics.step(x, tau, self.model.packed, self.dt_s)
+        self.gamma = gamma + v_r * self.dt_s
+        self.t_ns = t_ns + self.dt_ns
+        self.counters.steps += 1
+        return out
+
+    def _nav(self, t_ns, x, gamma, v_r, e, pd, tau, n_active) -> m.Nav:
+        rpy = dynamics.rpy_from_quat(x[3], x[4], x[5], x[6])
+        e_norm = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        q = (np.rint(np.array((*x, *rpy, gamma, v_r, *e, e_norm, *pd, *tau)) * _NAV_SCALE)
+             / _NAV_SCALE).tolist()
+        return m.Nav(
+            t_ns=t_ns,
+            vehicle_id=self.id,
+            position_m=(q[0], q[1], q[2]),
+            quaternion=(q[3], q[4], q[5], q[6]),
+            velocity_mps=(q[7], q[8], q[9]),
+            omega_radps=(q[10], q[11], q[12]),
+            rpy_rad=(q[13], q[14], q[15]),
+            gamma=q[16],
+            gamma_dot=q[17],
+            e_m=(q[18], q[19], q[20]),
+            e_norm_m=q[21],
+            path_point_m=(q[22], q[23], q[24]),
+            tau=(q[25], q[26], q[27]),
+            neighbours_active=n_active,
+        )
+
+    @property
+    def position(self) -> tuple[float, float, float]:
+        return self.x[0], self.x[1], self.x[2]
+
+
+class VehicleNode:
+    """Binds a ``Vehicle`` to a ``Bus``: callbacks enqueue, ``tick`` does the work."""
+
+    def __init__(self, vehicle: Vehicle, bus: Bus, keys: Keys) -> None:
+        self.vehicle, self.bus, self.keys = vehicle, bus, keys
+        self._inbox: list[m.AcommsRx] = []
+        self.rejected: Counter = Counter()
+        self._sub = bus.subscribe(keys.rx(vehicle.id), self._on_rx)
+        self._token = bus.declare_token(keys.alive("agent", vehicle.id))
+
+    def _on_rx(self, key: str, payload: bytes) -> None:
+        try:
+            msg = m.decode(payload, m.AcommsRx)
+        except m.DecodeError:
+            self.rejected["rx_decode"] += 1
+            return
+        self._inbox.append(msg)
+
+    def tick(self, t_ns: int) -> StepOutput:
+        due = [rx for rx in self._inbox if rx.t_ns <= t_ns]
+        if len(due) != len(self._inbox):
+            self._inbox = [rx for rx in self._inbox if rx.t_ns > t_ns]
+        else:
+            self._inbox = []
+        out = self.vehicle.step(t_ns, due)
+        if out.nav is not None:
+            self.bus.publish(self.keys.nav(self.vehicle.id), m.encode(out.nav))
+        if out.tx is not None:
+            self.bus.publish(self.keys.tx(self.vehicle.id), m.encode(out.tx))
+        return out
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._token.undeclare()

@@ -1,0 +1,1 @@
+"""fleet — composition: the in-process runner and the ``shoal`` command line."""

@@ -1,0 +1,229 @@
+"""The ``shoal`` command line.
+
+    shoal sim SCENARIO [--out RUN.mcap] [--duration-s S] [--seed N] [--set k=v]...
+    shoal analyze RUN.mcap [--json] [--plots DIR] [--after-s S]
+
+Exit codes: 0 success, 1 runtime failure, 2 bad input (one line on stderr that
+says what was wrong; no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+from pathlib import Path
+
+from shoal import __version__
+from shoal import scenario as sc
+
+EXIT_OK, EXIT_RUNTIME, EXIT_INPUT = 0, 1, 2
+
+
+class InputError(Exception):
+    """Bad user input: reported in one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2 (argparse prints usage too)
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"{text!r} must be in [0, 2^63)")
+    return value
+
+
+def _add_scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="override a scenario value before validation, e.g. --set coordination.law=stamped, "
+        "--set channel.bernoulli.p=0.2, --set vehicle.auv2.gamma0=70 (repeatable)",
+    )
+    p.add_argument("--print-config", action="store_true",
+                   help="print the resolved scenario as JSON and exit")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="shoal",
+        description="Coordinated path following for fleets of AUVs over an unreliable acoustic "
+        "channel: deterministic simulation, recording to MCAP, and analysis.",
+    )
+    parser.add_argument("--version", action="version", version=f"shoal {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    p = sub.add_parser(
+        "sim", help="run a scenario in one process, deterministically, and record it to MCAP",
+        description="Run SCENARIO in one process on a discrete clock (bit-for-bit reproducible: "
+        "the same scenario and seed give the same recording), record every message to MCAP, and "
+        "print a summary. Analyse the recording with `shoal analyze`.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario TOML, e.g. scenarios/paper.toml")
+    p.add_argument("--out", "-o", metavar="RUN.mcap",
+                   help="recording to write (default: runs/<scenario name>.mcap)")
+    p.add_argument("--duration-s", type=_positive_float, metavar="S",
+                   help="simulated seconds (overrides clock.duration_s)")
+    p.add_argument("--seed", type=_seed, metavar="N", help="random seed (overrides seed)")
+    p.add_argument("--no-record", action="store_true", help="run without writing a recording")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress line")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    _add_scenario_args(p)
+
+    a = sub.add_parser(
+        "analyze", help="metrics and the paper's figures from a recording",
+        description="Read RUN.mcap (from `shoal sim`; truncated files are read as far as they "
+        "go) and report coordination errors with settle times, fleet speed, path errors and "
+        "channel statistics; optionally write the paper's figures as PNG.",
+    )
+    a.add_argument("recording", metavar="RUN.mcap")
+    a.add_argument("--json", action="store_true", help="print the full report as JSON")
+    a.add_argument("--plots", metavar="DIR", help="write fig1/fig2/fig3 PNGs into DIR")
+    a.add_argument("--after-s", type=float, default=300.0, metavar="S",
+                   help="path errors are reported as maxima over t >= S (default 300)")
+    return parser
+
+
+def _load_scenario(args) -> tuple[sc.Scenario, str]:
+    path = Path(args.scenario)
+    if not path.is_file():
+        raise InputError(f"scenario file {str(path)!r} not found")
+    overrides = list(args.overrides)
+    if getattr(args, "duration_s", None) is not None:
+        overrides.append(f"clock.duration_s={args.duration_s!r}")
+    if getattr(args, "seed", None) is not None:
+        overrides.append(f"seed={args.seed}")
+    try:
+        scn = sc.load(path, overrides)
+    except sc.ScenarioError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    return scn, path.read_text(encoding="utf-8")
+
+
+def cmd_sim(args) -> int:
+    from fleet.progress import ProgressBar
+    from fleet.runner import run
+
+    scn, text = _load_scenario(args)
+    if args.print_config:
+        print(json.dumps(sc.to_builtins(scn), indent=2, sort_keys=True))
+        return EXIT_OK
+    out = None
+    if not args.no_record:
+        out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scenario).stem}.mcap"
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.touch()
+        except OSError as exc:
+            raise InputError(f"cannot write {str(out)!r}: {exc.strerror}") from None
+    progress = None if args.quiet else ProgressBar(f"sim {scn.fleet.name}")
+    res = run(scn, out, scenario_toml=text, progress=progress)
+    summary = {
+        "recording": str(out) if out else None,
+        "simulated_s": round(res.sim_s, 3),
+        "wall_s": round(res.wall_s, 3),
+        "speedup_vs_real_time": round(res.speedup, 1),
+        "us_per_vehicle_step": round(res.us_per_vehicle_step, 1),
+        "final_coordination_error": round(res.final_coordination_error, 5),
+        "fleet_speed_last_fifth": round(res.mean_gamma_dot_last_fifth, 5),
+        "v_L": res.v_L,
+        "frames_sent": res.frames_sent,
+        "delivered": res.delivered,
+        "fates": res.fates,
+        "delivery_ratio": round(res.delivery_ratio, 4),
+        "messages_recorded": res.messages if out else 0,
+        "rejected": res.rejected,
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return EXIT_OK
+    rows = [
+        ("simulated", f"{res.sim_s:.1f} s in {res.wall_s:.2f} s wall ({res.speedup:.0f}x real time, "
+                      f"{res.us_per_vehicle_step:.0f} us per vehicle-step)"),
+        ("final coordination error", f"{res.final_coordination_error:.5f}  (max - min gamma)"),
+        ("fleet speed", f"{res.mean_gamma_dot_last_fifth:.5f}  vs v_L {res.v_L}  "
+                        f"(mean gamma-dot, last fifth; ratio "
+                        f"{res.mean_gamma_dot_last_fifth / res.v_L:.4f})"),
+        ("delivery ratio", f"{res.delivery_ratio:.4f}  ({res.delivered} of {res.fates} fates; "
+                           f"{res.frames_sent} frames sent)"),
+    ]
+    if out:
+        rows.append(("recording", f"{out}  ({res.messages} messages, "
+                                  f"{out.stat().st_size / 1e6:.2f} MB)"))
+    if res.rejected:
+        rows.append(("rejected inputs", ", ".join(f"{k} {v}" for k, v in res.rejected.items())))
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"{k:<{width}}  {v}")
+    if out:
+        print(f"\nnext: shoal analyze {out} --plots {out.with_suffix('')}-plots")
+    return EXIT_OK
+
+
+def cmd_analyze(args) -> int:
+    from viz.analysis import analyze, format_report
+    from viz.mcap_io import read_recording
+
+    path = Path(args.recording)
+    if not path.is_file():
+        raise InputError(f"recording {str(path)!r} not found")
+    try:
+        rec = read_recording(path)
+        an = analyze(rec, after_s=args.after_s)
+    except (ValueError, sc.ScenarioError) as exc:
+        raise InputError(f"{path}: {exc}") from None
+    if args.json:
+        print(json.dumps(an.report, indent=2))
+    else:
+        print(format_report(an.report))
+    if args.plots:
+        from viz.plots import write_figures
+
+        files = write_figures(an, args.plots)
+        print("\nfigures: " + ", ".join(str(f) for f in files), file=sys.stderr if args.json else sys.stdout)
+    return EXIT_OK
+
+
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return EXIT_INPUT
+    # SIGTERM ends a run like Ctrl-C: the runner's finally closes the recording.
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        return {"sim": cmd_sim, "analyze": cmd_analyze}[args.command](args)
+    except InputError as exc:
+        print(f"shoal {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print(f"shoal {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

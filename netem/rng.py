@@ -1,0 +1,36 @@
+"""Counter-based random numbers: a draw is a pure function of what it decides.
+
+``uniform(seed, stream, src, dst, seq)`` hashes its arguments with SplitMix64
+(Steele, Lea, Flood 2014), so the fate of frame ``seq`` from ``src`` at ``dst``
+does not depend on the order in which frames reach the channel. The in-process
+runner and a live netem, which sees frames in whatever order the network brings
+them, therefore draw the same numbers for the same frames. (A sequential generator
+would couple every fate to arrival order, and reseeding per draw is a pitfall
+ACOUSTICS.md warns about.)
+"""
+
+from __future__ import annotations
+
+import zlib
+
+_M64 = (1 << 64) - 1
+
+
+def splitmix64(z: int) -> int:
+    z = (z + 0x9E3779B97F4A7C15) & _M64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _M64
+    return z ^ (z >> 31)
+
+
+def name_key(*names: str) -> int:
+    """A stable 64-bit key for a tuple of names (e.g. a stream and a directed link)."""
+    data = "\x1f".join(names).encode()
+    return (zlib.crc32(data) << 32) | zlib.crc32(data[::-1])
+
+
+def uniform(seed: int, key: int, counter: int) -> float:
+    """A uniform draw in [0, 1) for (seed, key, counter), 53-bit resolution."""
+    z = splitmix64(splitmix64(seed & _M64) ^ key)
+    z = splitmix64(z ^ (counter & _M64))
+    return (z >> 11) * (1.0 / (1 << 53))

@@ -1,0 +1,124 @@
+"""The ``Bus`` protocol and its in-process implementation.
+
+A bus moves opaque payloads (bytes) between key expressions, with Zenoh's
+semantics reduced to what shoal uses: publish, subscribe with ``*``/``**``
+wildcards, and liveliness tokens. ``MemoryBus`` delivers synchronously, in
+subscription order, inside ``publish``: with a discrete clock the whole run is
+deterministic. Node callbacks must only enqueue (DESIGN.md); all logic runs in
+their ``step``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol
+
+from shoal.keys import keyexpr_matches
+
+Callback = Callable[[str, bytes], None]
+LivelinessCallback = Callable[[str, bool], None]
+
+
+class Subscription(Protocol):
+    def undeclare(self) -> None: ...
+
+
+class Token(Protocol):
+    def undeclare(self) -> None: ...
+
+
+class Bus(Protocol):
+    def publish(self, key: str, payload: bytes) -> None: ...
+
+    def subscribe(self, keyexpr: str, callback: Callback) -> Subscription: ...
+
+    def declare_token(self, key: str) -> Token: ...
+
+    def subscribe_liveliness(
+        self, keyexpr: str, callback: LivelinessCallback
+    ) -> Subscription: ...
+
+    def close(self) -> None: ...
+
+
+class _MemorySub:
+    __slots__ = ("_bus", "_entry")
+
+    def __init__(self, bus: MemoryBus, entry: list) -> None:
+        self._bus, self._entry = bus, entry
+
+    def undeclare(self) -> None:
+        for table in (self._bus._subs, self._bus._live_subs):
+            if self._entry in table:
+                table.remove(self._entry)
+        self._bus._route_cache.clear()
+
+
+class _MemoryToken:
+    __slots__ = ("_bus", "key")
+
+    def __init__(self, bus: MemoryBus, key: str) -> None:
+        self._bus, self.key = bus, key
+
+    def undeclare(self) -> None:
+        self._bus._drop_token(self.key)
+
+
+class MemoryBus:
+    """Synchronous, deterministic, single-process bus."""
+
+    def __init__(self) -> None:
+        self._subs: list[list] = []          # [keyexpr, callback]
+        self._live_subs: list[list] = []
+        self._tokens: dict[str, int] = {}
+        self._route_cache: dict[str, list[Callback]] = {}
+        self.published = 0
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.published += 1
+        route = self._route_cache.get(key)
+        if route is None:
+            route = [cb for pattern, cb in self._subs if keyexpr_matches(pattern, key)]
+            self._route_cache[key] = route
+        for cb in route:
+            cb(key, payload)
+
+    def subscribe(self, keyexpr: str, callback: Callback) -> _MemorySub:
+        entry = [keyexpr, callback]
+        self._subs.append(entry)
+        self._route_cache.clear()
+        return _MemorySub(self, entry)
+
+    def declare_token(self, key: str) -> _MemoryToken:
+        self._tokens[key] = self._tokens.get(key, 0) + 1
+        if self._tokens[key] == 1:
+            self._notify(key, True)
+        return _MemoryToken(self, key)
+
+    def _drop_token(self, key: str) -> None:
+        n = self._tokens.get(key, 0)
+        if n <= 0:
+            return
+        if n == 1:
+            del self._tokens[key]
+            self._notify(key, False)
+        else:
+            self._tokens[key] = n - 1
+
+    def subscribe_liveliness(self, keyexpr: str, callback: LivelinessCallback) -> _MemorySub:
+        entry = [keyexpr, callback]
+        self._live_subs.append(entry)
+        for key in sorted(self._tokens):
+            if keyexpr_matches(keyexpr, key):
+                callback(key, True)
+        return _MemorySub(self, entry)
+
+    def _notify(self, key: str, alive: bool) -> None:
+        for pattern, cb in list(self._live_subs):
+            if keyexpr_matches(pattern, key):
+                cb(key, alive)
+
+    def close(self) -> None:
+        self._subs.clear()
+        self._live_subs.clear()
+        self._route_cache.clear()

@@ -1,0 +1,112 @@
+"""Key expressions (DESIGN.md, "Data path").
+
+    shoal/<fleet>/<vid>/nav          agent -> recorder, viz, netem
+    shoal/<fleet>/<vid>/acomms/tx    agent -> netem
+    shoal/<fleet>/<vid>/acomms/rx    netem -> agent <vid>
+    shoal/<fleet>/netem/events       netem -> recorder, viz
+    shoal/<fleet>/clock              netem queryable
+    shoal/<fleet>/alive/<role>/<vid> liveliness
+
+Fleet names and vehicle ids are restricted to ``[A-Za-z0-9_-]`` so that they are
+always a single, wildcard-free key chunk (and fit the 8-byte id field of a frame).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+ROOT = "shoal"
+ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,8}$")
+FLEET_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+RESERVED_IDS = frozenset({"netem", "alive", "clock"})
+
+
+def check_vehicle_id(vid: str) -> str:
+    if not isinstance(vid, str) or not ID_RE.match(vid):
+        raise ValueError(
+            f"vehicle id {vid!r} must be 1-8 characters of A-Z, a-z, 0-9, '_' or '-'"
+        )
+    if vid in RESERVED_IDS:
+        raise ValueError(f"vehicle id {vid!r} is reserved (one of {sorted(RESERVED_IDS)})")
+    return vid
+
+
+def check_fleet_name(name: str) -> str:
+    if not isinstance(name, str) or not FLEET_RE.match(name):
+        raise ValueError(f"fleet name {name!r} must be 1-64 characters of A-Z, a-z, 0-9, '_' or '-'")
+    return name
+
+
+@dataclass(frozen=True, slots=True)
+class Keys:
+    """Key expressions of one fleet."""
+
+    fleet: str
+
+    def nav(self, vid: str) -> str:
+        return f"{ROOT}/{self.fleet}/{vid}/nav"
+
+    def tx(self, vid: str) -> str:
+        return f"{ROOT}/{self.fleet}/{vid}/acomms/tx"
+
+    def rx(self, vid: str) -> str:
+        return f"{ROOT}/{self.fleet}/{vid}/acomms/rx"
+
+    @property
+    def events(self) -> str:
+        return f"{ROOT}/{self.fleet}/netem/events"
+
+    @property
+    def clock(self) -> str:
+        return f"{ROOT}/{self.fleet}/clock"
+
+    def alive(self, role: str, vid: str) -> str:
+        return f"{ROOT}/{self.fleet}/alive/{role}/{vid}"
+
+    @property
+    def everything(self) -> str:
+        return f"{ROOT}/{self.fleet}/**"
+
+    @property
+    def all_nav(self) -> str:
+        return f"{ROOT}/{self.fleet}/*/nav"
+
+    @property
+    def all_tx(self) -> str:
+        return f"{ROOT}/{self.fleet}/*/acomms/tx"
+
+    def classify(self, key: str) -> tuple[str, str | None]:
+        """Return ``(kind, vehicle_id)`` for a key of this fleet.
+
+        ``kind`` is one of ``nav``, ``tx``, ``rx``, ``events``, ``other``.
+        """
+        parts = key.split("/")
+        if len(parts) < 3 or parts[0] != ROOT or parts[1] != self.fleet:
+            return "other", None
+        rest = parts[2:]
+        if rest == ["netem", "events"]:
+            return "events", None
+        if len(rest) == 2 and rest[1] == "nav":
+            return "nav", rest[0]
+        if len(rest) == 3 and rest[1] == "acomms" and rest[2] in ("tx", "rx"):
+            return rest[2], rest[0]
+        return "other", None
+
+
+def keyexpr_matches(pattern: str, key: str) -> bool:
+    """Zenoh-style matching: ``*`` is one chunk, ``**`` is zero or more chunks."""
+    return _match(pattern.split("/"), key.split("/"))
+
+
+def _match(pat: list[str], key: list[str]) -> bool:
+    if not pat:
+        return not key
+    head = pat[0]
+    if head == "**":
+        return any(_match(pat[1:], key[i:]) for i in range(len(key) + 1))
+    if not key:
+        return False
+    if head == "*" or head == key[0]:
+        return _match(pat[1:], key[1:])
+    return False

@@ -1,0 +1,387 @@
+"""Scenario TOML -> frozen, typed, validated configuration.
+
+One scenario drives every process (DESIGN.md, "Configuration"). Loading is strict:
+unknown keys, wrong types, out-of-range values, unknown neighbour ids, undefined
+paths and unknown model presets raise ``ScenarioError`` whose text is one line
+naming the key and the problem, e.g. ``coordination.k: expected a number > 0``.
+
+``--set a.b=value`` overrides are applied to the raw TOML table before validation,
+so they are checked exactly like the file. ``value`` is parsed as a TOML value
+(``0.3``, ``"stamped"``, ``[1, 2, 3]``); a bare word is taken as a string.
+Vehicles are addressed by id: ``vehicle.auv2.gamma0=70``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+import tomllib
+from pathlib import Path as FsPath
+from typing import Annotated, Any, Literal
+
+import msgspec
+
+from shoal.keys import RESERVED_IDS
+
+PosFloat = Annotated[float, msgspec.Meta(gt=0)]
+NonNegFloat = Annotated[float, msgspec.Meta(ge=0)]
+Fraction = Annotated[float, msgspec.Meta(ge=0, le=1)]
+Vec3 = tuple[float, float, float]
+VehicleId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,8}$")]
+FleetName = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+
+LAWS = ("eq6", "remark6", "stamped")
+
+
+class ScenarioError(ValueError):
+    """Bad scenario input. ``str(err)`` is one line: ``<key>: <problem>``."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(f"{key}: {problem}" if key else problem)
+        self.key, self.problem = key, problem
+
+
+class _Cfg(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
+    pass
+
+
+class FleetCfg(_Cfg):
+    name: FleetName = "fleet"
+    speed: PosFloat = 0.5            # v_L, path-parameter units per second
+    speed_dot: float = 0.0           # dv_L/dt (constant-speed missions: 0)
+
+
+class ClockCfg(_Cfg):
+    dt_s: PosFloat = 0.05
+    duration_s: PosFloat = 1000.0
+    nav_rate_hz: PosFloat = 10.0     # nav messages per second of sim time
+
+
+class CoordinationCfg(_Cfg):
+    law: Literal["eq6", "remark6", "stamped"] = "remark6"
+    k: PosFloat = 0.1
+    assumed_delay_s: NonNegFloat = 0.0      # tau-hat, remark6 only
+    broadcast_period_s: PosFloat = 0.5
+    stale_after_s: PosFloat | None = None   # default 1.5 x broadcast period
+
+    @property
+    def stale_after(self) -> float:
+        return self.stale_after_s if self.stale_after_s is not None else 1.5 * self.broadcast_period_s
+
+
+class OutageCfg(_Cfg):
+    """Periodic, fleet-wide link failures: up first, then down for ``down_fraction``."""
+
+    period_s: PosFloat
+    down_fraction: Fraction
+    phase_s: float = 0.0
+
+
+class BernoulliCfg(_Cfg):
+    p: Fraction = 0.0
+
+
+class ChannelCfg(_Cfg):
+    latency_s: NonNegFloat = 0.0
+    outage: OutageCfg | None = None
+    bernoulli: BernoulliCfg = BernoulliCfg()
+
+
+class PathFollowingCfg(_Cfg):
+    """Gains of CONTROL.md section 2."""
+
+    d_m: PosFloat = 1.5              # look-ahead distance
+    ell_m: PosFloat = 2.0            # saturation length: correction speed <= k * ell
+    k: PosFloat = 0.2                # kinematic gain, 1/s
+    k2: tuple[PosFloat, PosFloat, PosFloat] = (1.0, 2.0, 2.0)   # dynamic gains, 1/s
+
+
+class HelixPathCfg(_Cfg, tag="helix", tag_field="kind"):
+    radius_m: PosFloat
+    period: PosFloat                 # gamma per turn
+    phase_rad: float = 0.0
+    climb_m: float = 0.0             # z per unit gamma
+    center_m: Vec3 = (0.0, 0.0, 0.0)
+
+
+class LinePathCfg(_Cfg, tag="line", tag_field="kind", kw_only=True):
+    origin_m: Vec3 = (0.0, 0.0, 0.0)
+    direction: Vec3                  # |direction| = metres per unit gamma
+
+
+class WaypointsPathCfg(_Cfg, tag="waypoints", tag_field="kind"):
+    points_m: Annotated[list[Vec3], msgspec.Meta(min_length=2)]
+
+
+PathCfg = HelixPathCfg | LinePathCfg | WaypointsPathCfg
+
+
+class VehicleParams(_Cfg):
+    """Rigid-body, added-mass, damping and restoring constants (CONTROL.md section 1)."""
+
+    m11: PosFloat                    # kg, mass + added mass, surge
+    m22: PosFloat                    # kg, sway
+    m33: PosFloat                    # kg, heave
+    j11: PosFloat                    # kg m^2, inertia + added, roll
+    j22: PosFloat                    # kg m^2, pitch
+    j33: PosFloat                    # kg m^2, yaw
+    x_u: NonNegFloat                 # kg/s, linear damping
+    y_v: NonNegFloat
+    z_w: NonNegFloat
+    k_p: NonNegFloat                 # kg m^2/s
+    m_q: NonNegFloat
+    n_r: NonNegFloat
+    x_uu: NonNegFloat                # kg/m, quadratic damping
+    y_vv: NonNegFloat
+    z_ww: NonNegFloat
+    k_pp: NonNegFloat                # kg m^2
+    m_qq: NonNegFloat
+    n_rr: NonNegFloat
+    weight_n: NonNegFloat            # W
+    buoyancy_n: NonNegFloat          # B
+    r_b_m: Vec3                      # centre of buoyancy in body frame (origin at CG)
+    tau_u_min_n: float               # actuator limits
+    tau_u_max_n: float
+    tau_q_max_nm: PosFloat
+    tau_r_max_nm: PosFloat
+
+
+# REMUS 100: Prestero (2001), "Verification of a six-degree of freedom simulation
+# model for the REMUS autonomous underwater vehicle", MIT/WHOI, and Fossen (2021),
+# Handbook of Marine Craft Hydrodynamics and Motion Control, 2nd ed. Diagonal
+# inertia, origin at the CG, values as tabulated in CONTROL.md. Actuator limits:
+# surge force +-10 N (the REMUS 100 thruster's order of magnitude; the paper start
+# needs ~9 N peak and briefly negative surge while turning), torques +-10 N m
+# (peak 8.3 N m in the paper start, CONTROL.md section 2).
+PRESETS: dict[str, dict[str, Any]] = {
+    "remus100": dict(
+        m11=31.87, m22=60.47, m33=60.47,
+        j11=0.146, j22=7.454, j33=7.454,
+        x_u=1.59, y_v=3.02, z_w=3.02,
+        k_p=0.59, m_q=10.8, n_r=7.45,
+        x_uu=6.11, y_vv=187.0, z_ww=187.0,
+        k_pp=0.013, m_qq=23.9, n_rr=23.9,
+        weight_n=304.4, buoyancy_n=304.4,
+        r_b_m=(0.0, 0.0, -0.02),
+        tau_u_min_n=-10.0, tau_u_max_n=10.0,
+        tau_q_max_nm=10.0, tau_r_max_nm=10.0,
+    ),
+}
+
+
+class VehicleCfg(_Cfg, kw_only=True):
+    id: VehicleId
+    model: str = "remus100"
+    params: dict[str, float | list[float]] = {}
+    path: str
+    path_offset_m: Vec3 = (0.0, 0.0, 0.0)
+    start_position_m: Vec3
+    start_rpy_rad: Vec3 = (0.0, 0.0, 0.0)    # input convenience only; state uses a quaternion
+    start_velocity_mps: Vec3 = (0.0, 0.0, 0.0)
+    gamma0: float = 0.0
+    hears: list[VehicleId] = []
+    path_following: PathFollowingCfg | None = None
+
+
+class Scenario(_Cfg, kw_only=True):
+    seed: Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)] = 0
+    fleet: FleetCfg = FleetCfg()
+    clock: ClockCfg = ClockCfg()
+    coordination: CoordinationCfg = CoordinationCfg()
+    channel: ChannelCfg = ChannelCfg()
+    path_following: PathFollowingCfg = PathFollowingCfg()
+    paths: dict[str, PathCfg] = {}
+    vehicle: Annotated[list[VehicleCfg], msgspec.Meta(min_length=1)]
+
+    def vehicle_params(self, v: VehicleCfg) -> VehicleParams:
+        return resolve_params(v.model, v.params, key=f"vehicle.{v.id}")
+
+    def gains(self, v: VehicleCfg) -> PathFollowingCfg:
+        return v.path_following or self.path_following
+
+    def ids(self) -> list[str]:
+        return [v.id for v in self.vehicle]
+
+
+def resolve_params(model: str, overrides: dict[str, Any], key: str = "vehicle") -> VehicleParams:
+    if model not in PRESETS:
+        raise ScenarioError(f"{key}.model", f"unknown preset {model!r}; known: {', '.join(PRESETS)}")
+    merged = dict(PRESETS[model])
+    for name, value in overrides.items():
+        if name not in merged:
+            raise ScenarioError(f"{key}.params.{name}", "unknown vehicle parameter")
+        merged[name] = value
+    try:
+        params = msgspec.convert(merged, VehicleParams)
+    except msgspec.ValidationError as exc:
+        raise _translate(exc, prefix=f"{key}.params") from None
+    if params.tau_u_min_n > params.tau_u_max_n:
+        raise ScenarioError(f"{key}.params.tau_u_min_n", "must not exceed tau_u_max_n")
+    _check_finite(params, f"{key}.params")
+    return params
+
+
+# -- loading -------------------------------------------------------------------
+
+_MSGSPEC_AT = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$")
+
+
+def _dotted(path: str) -> str:
+    return path.lstrip(".").replace("[", ".[")
+
+
+def _translate(exc: msgspec.ValidationError, prefix: str = "") -> ScenarioError:
+    m = _MSGSPEC_AT.match(str(exc))
+    msg, path = (m["msg"], m["path"] or "") if m else (str(exc), "")
+    path = path.lstrip(".")
+    key = ".".join(p for p in (prefix, path) if p)
+    unknown = re.match(r"Object contains unknown field `(.+)`", msg)
+    if unknown:
+        return ScenarioError(f"{key}.{unknown[1]}" if key else unknown[1], "unknown key")
+    missing = re.match(r"Object missing required field `(.+)`", msg)
+    if missing:
+        return ScenarioError(f"{key}.{missing[1]}" if key else missing[1], "required key is missing")
+    msg = (
+        msg.replace("Expected `float`", "expected a number")
+        .replace("Expected `int`", "expected an integer")
+        .replace("Expected `str`", "expected a string")
+        .replace("Expected `array`", "expected an array")
+        .replace("Expected `object`", "expected a table")
+        .replace("Invalid enum value", "invalid value")
+    )
+    return ScenarioError(key, msg[0].lower() + msg[1:] if msg else "invalid")
+
+
+def _check_finite(obj: Any, key: str) -> None:
+    if isinstance(obj, float):
+        if not math.isfinite(obj):
+            raise ScenarioError(key, "must be finite (not nan or inf)")
+    elif isinstance(obj, msgspec.Struct):
+        for name in obj.__struct_fields__:
+            _check_finite(getattr(obj, name), f"{key}.{name}" if key else name)
+    elif isinstance(obj, list | tuple):
+        for i, x in enumerate(obj):
+            _check_finite(x, f"{key}[{i}]")
+    elif isinstance(obj, dict):
+        for k, x in obj.items():
+            _check_finite(x, f"{key}.{k}")
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: a TOML value, or a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_override(raw: dict[str, Any], assignment: str) -> None:
+    """Apply ``a.b.c=value`` to a raw scenario table (in place)."""
+    if "=" not in assignment:
+        raise ScenarioError(assignment, "an override must look like key=value")
+    dotted, _, text = assignment.partition("=")
+    parts = [p.strip() for p in dotted.strip().split(".")]
+    if not all(parts):
+        raise ScenarioError(dotted, "empty key component")
+    value = parse_value(text.strip())
+    node: Any = raw
+    for i, part in enumerate(parts[:-1]):
+        if part == "vehicle" and i == 0:
+            vid = parts[1] if len(parts) > 2 else None
+            vehicles = node.get("vehicle", [])
+            match = [v for v in vehicles if isinstance(v, dict) and v.get("id") == vid]
+            if not match:
+                raise ScenarioError(f"vehicle.{vid}", "no vehicle with this id to override")
+            node = match[0]
+            for sub in parts[2:-1]:
+                node = node.setdefault(sub, {})
+                if not isinstance(node, dict):
+                    raise ScenarioError(dotted, f"{sub} is not a table")
+            node[parts[-1]] = value
+            return
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ScenarioError(".".join(parts[: i + 1]), "is not a table, cannot set a key below it")
+    node[parts[-1]] = value
+
+
+def load_raw(path: str | FsPath) -> dict[str, Any]:
+    p = FsPath(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError("", f"scenario file {str(p)!r} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError("", f"cannot read scenario {str(p)!r}: {exc}") from None
+    return parse_toml(text, source=str(p))
+
+
+def parse_toml(text: str, source: str = "<scenario>") -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError("", f"{source}: not valid TOML: {exc}") from None
+
+
+def from_raw(raw: dict[str, Any], overrides: list[str] = ()) -> Scenario:
+    raw = copy.deepcopy(raw)
+    for assignment in overrides:
+        apply_override(raw, assignment)
+    try:
+        scn = msgspec.convert(raw, Scenario)
+    except msgspec.ValidationError as exc:
+        raise _translate(exc) from None
+    _check_finite(scn, "")
+    _validate(scn)
+    return scn
+
+
+def load(path: str | FsPath, overrides: list[str] = ()) -> Scenario:
+    return from_raw(load_raw(path), overrides)
+
+
+def to_builtins(scn: Scenario) -> dict[str, Any]:
+    """The resolved scenario as plain data (round-trips through ``from_raw``)."""
+    return msgspec.to_builtins(scn)
+
+
+def _validate(scn: Scenario) -> None:
+    ids = [v.id for v in scn.vehicle]
+    seen: set[str] = set()
+    for i, v in enumerate(scn.vehicle):
+        key = f"vehicle[{i}]"
+        if v.id in RESERVED_IDS:
+            raise ScenarioError(f"{key}.id", f"{v.id!r} is reserved")
+        if v.id in seen:
+            raise ScenarioError(f"{key}.id", f"duplicate vehicle id {v.id!r}")
+        seen.add(v.id)
+    for v in scn.vehicle:
+        key = f"vehicle.{v.id}"
+        if v.path not in scn.paths:
+            known = ", ".join(sorted(scn.paths)) or "none defined"
+            raise ScenarioError(f"{key}.path", f"path {v.path!r} is not defined in [paths] ({known})")
+        for h in v.hears:
+            if h == v.id:
+                raise ScenarioError(f"{key}.hears", "a vehicle cannot hear itself")
+            if h not in ids:
+                raise ScenarioError(f"{key}.hears", f"unknown vehicle id {h!r}")
+        if len(set(v.hears)) != len(v.hears):
+            raise ScenarioError(f"{key}.hears", "lists a neighbour twice")
+        scn.vehicle_params(v)
+    for name, p in scn.paths.items():
+        key = f"paths.{name}"
+        if isinstance(p, LinePathCfg) and math.hypot(*p.direction) == 0:
+            raise ScenarioError(f"{key}.direction", "must not be the zero vector")
+        if isinstance(p, WaypointsPathCfg):
+            for j in range(1, len(p.points_m)):
+                a, b = p.points_m[j - 1], p.points_m[j]
+                if math.dist(a, b) < 1e-6:
+                    raise ScenarioError(f"{key}.points_m[{j}]", "repeats the previous point")
+    c = scn.clock
+    if c.dt_s > c.duration_s:
+        raise ScenarioError("clock.dt_s", "must not exceed clock.duration_s")
+    if 1.0 / c.nav_rate_hz < c.dt_s * (1 - 1e-9):
+        raise ScenarioError("clock.nav_rate_hz", "nav period must be at least one step (dt_s)")
+    if scn.channel.outage is not None and scn.channel.outage.down_fraction >= 1.0:
+        raise ScenarioError("channel.outage.down_fraction", "must be below 1 (1 means never up)")

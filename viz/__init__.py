@@ -1,0 +1,1 @@
+"""viz — observers: the MCAP recorder, offline analysis and the paper's figures."""

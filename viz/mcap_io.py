@@ -1,0 +1,146 @@
+"""MCAP layout shared by ``shoal sim`` and (later) ``shoal record``.
+
+- One channel per key expression (topic = key), JSON messages, one JSON Schema
+  per message type (schema name ``shoal.<Type>``), so files open in Foxglove.
+- ``log_time`` = ``publish_time`` = the message's simulation time ``t_ns``.
+- zstd chunks of ``chunk_size`` bytes (64 KiB by default: small chunks bound
+  what a killed writer loses, NOTES.md).
+- Attachments: ``scenario.toml`` (the file as given) and ``scenario.json`` (the
+  resolved configuration after ``--set`` overrides; analysis reads this one).
+- Metadata ``shoal``: version, seed, git revision, fleet, law, tool.
+- Payloads that fail to decode are kept, raw, on ``_rejected/<key>`` with
+  message encoding ``application/octet-stream``: nothing is silently lost.
+
+Nothing here depends on wall time, so the same run gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from shoal import __version__
+from shoal import messages as m
+
+DEFAULT_CHUNK_BYTES = 64 * 1024
+RAW_ENCODING = "application/octet-stream"
+
+
+class McapRunWriter:
+    def __init__(
+        self, out: str | Path | IO[bytes], *, scenario_toml: str, scenario_resolved: dict,
+        metadata: dict[str, str], chunk_size: int = DEFAULT_CHUNK_BYTES,
+    ) -> None:
+        self._own = not hasattr(out, "write")
+        self._fh = open(out, "wb") if self._own else out  # noqa: SIM115
+        self._w = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library=f"shoal/{__version__}")
+        self._schemas: dict[type, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: Counter = Counter()
+        self.messages = 0
+        self._w.add_attachment(0, 0, "scenario.toml", "application/toml", scenario_toml.encode())
+        self._w.add_attachment(
+            0, 0, "scenario.json", "application/json",
+            json.dumps(scenario_resolved, sort_keys=True).encode(),
+        )
+        self._w.add_metadata("shoal", {k: str(v) for k, v in sorted(metadata.items())})
+        self._closed = False
+
+    def _channel(self, topic: str, kind: type | None) -> int:
+        key = topic if kind is not None else f"_rejected/{topic}"
+        cid = self._channels.get(key)
+        if cid is not None:
+            return cid
+        if kind is None:
+            cid = self._w.register_channel(key, RAW_ENCODING, 0)
+        else:
+            sid = self._schemas.get(kind)
+            if sid is None:
+                schema = json.dumps(m.json_schema(kind), sort_keys=True).encode()
+                sid = self._schemas[kind] = self._w.register_schema(
+                    m.schema_name(kind), "jsonschema", schema
+                )
+            cid = self._w.register_channel(topic, "json", sid)
+        self._channels[key] = cid
+        return cid
+
+    def write(self, topic: str, msg: m.Message) -> None:
+        cid = self._channel(topic, type(msg))
+        self._seq[cid] += 1
+        t = msg.t_ns
+        self._w.add_message(cid, t, m.encode_json(msg), t, self._seq[cid])
+        self.messages += 1
+
+    def write_raw(self, topic: str, payload: bytes, t_ns: int) -> None:
+        cid = self._channel(topic, None)
+        self._seq[cid] += 1
+        self._w.add_message(cid, t_ns, bytes(payload), t_ns, self._seq[cid])
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._w.add_metadata(name, {k: str(v) for k, v in sorted(data.items())})
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._w.finish()
+        if self._own:
+            self._fh.close()
+
+
+# -- reading ------------------------------------------------------------------
+
+
+@dataclass
+class Recording:
+    """Everything in a run file, decoded (tolerates a truncated tail)."""
+
+    scenario_toml: str | None = None
+    scenario: dict | None = None
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    messages: list[tuple[str, m.Message]] = field(default_factory=list)
+    rejected: Counter = field(default_factory=Counter)
+    truncated: bool = False
+
+    def of_type(self, kind: type) -> Iterator[tuple[str, m.Message]]:
+        return ((k, msg) for k, msg in self.messages if isinstance(msg, kind))
+
+
+def read_recording(path: str | Path) -> Recording:
+    rec = Recording()
+    channels: dict[int, tuple[str, str]] = {}
+    with open(path, "rb") as fh:
+        try:
+            for record in StreamReader(fh).records:
+                name = type(record).__name__
+                if name == "Channel":
+                    channels[record.id] = (record.topic, record.message_encoding)
+                elif name == "Message":
+                    topic, enc = channels.get(record.channel_id, ("?", "?"))
+                    if enc != "json":
+                        rec.rejected[topic] += 1
+                        continue
+                    try:
+                        rec.messages.append((topic, m.decode_json(record.data)))
+                    except m.DecodeError:
+                        rec.rejected[topic] += 1
+                elif name == "Attachment":
+                    if record.name == "scenario.toml":
+                        rec.scenario_toml = record.data.decode()
+                    elif record.name == "scenario.json":
+                        rec.scenario = json.loads(record.data)
+                elif name == "Metadata":
+                    rec.metadata[record.name] = dict(record.metadata)
+        except Exception as exc:  # a killed writer leaves a torn tail; keep what was read
+            if not rec.messages and rec.scenario is None:
+                raise ValueError(f"{path}: not a readable MCAP file ({exc})") from None
+            rec.truncated = True
+    return rec

@@ -1,0 +1,95 @@
+"""The seed paper's figures, as PNG (matplotlib, headless Agg backend).
+
+- ``fig1_trajectories.png``: 3-D trajectories with their paths (paper Fig. 1).
+- ``fig2_errors.png``: (a) path-following errors, (b) coordination errors of the
+  first vehicle against each other one, gamma_12, gamma_13, ... (paper Fig. 2).
+- ``fig3_speed.png``: commanded rates gamma-dot against v_L.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from shoal.paths import build_path  # noqa: E402
+from viz.analysis import Analysis  # noqa: E402
+
+
+def write_figures(an: Analysis, out_dir: str | Path) -> list[Path]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [_fig1(an, out / "fig1_trajectories.png"), _fig2(an, out / "fig2_errors.png"),
+             _fig3(an, out / "fig3_speed.png")]
+    plt.close("all")
+    return files
+
+
+def _fig1(an: Analysis, path: Path) -> Path:
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    vcfg = {v.id: v for v in an.scenario.vehicle}
+    for i, (vid, s) in enumerate(an.series.items()):
+        colour = f"C{i}"
+        p = s.position_m
+        ax.plot(p[:, 0], p[:, 1], p[:, 2], color=colour, lw=1.2, label=f"{vid}")
+        cfg = vcfg.get(vid)
+        if cfg is not None:
+            g = np.linspace(s.gamma.min(), s.gamma.max(), 600)
+            pd, _, _ = build_path(an.scenario.paths[cfg.path], cfg.path_offset_m).eval_array(g)
+            ax.plot(pd[:, 0], pd[:, 1], pd[:, 2], color=colour, lw=0.8, ls="--", alpha=0.6)
+        ax.scatter(*p[0], color=colour, marker="o", s=18)
+    ax.set_xlabel("x north [m]")
+    ax.set_ylabel("y east [m]")
+    ax.set_zlabel("z down [m]")
+    ax.invert_zaxis()
+    ax.set_title("Trajectories (solid) and paths (dashed)")
+    ax.legend(loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def _fig2(an: Analysis, path: Path) -> Path:
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
+    for i, (vid, s) in enumerate(an.series.items()):
+        a.semilogy(s.t_s, np.maximum(s.e_norm_m, 1e-6), color=f"C{i}", lw=1, label=f"|e| {vid}")
+        if s.cg_path_m.size:
+            a.semilogy(s.t_s, np.maximum(s.cg_path_m, 1e-6), color=f"C{i}", lw=1, ls=":",
+                       label=f"CG to path {vid}")
+    a.set_ylabel("path-following error [m]")
+    a.set_title("(a) path-following errors")
+    a.legend(ncol=2, fontsize=8)
+    a.grid(True, which="both", alpha=0.3)
+    ids = list(an.series)
+    for j, other in enumerate(ids[1:], start=1):
+        err = an.pair_errors.get((ids[0], other))
+        if err is not None:
+            b.plot(an.t_s, err, color=f"C{j}", lw=1.2, label=f"gamma_{ids[0]} - gamma_{other}")
+    b.axhline(0.0, color="k", lw=0.5)
+    b.set_ylabel("coordination error")
+    b.set_xlabel("time [s]")
+    b.set_title("(b) coordination errors")
+    b.legend()
+    b.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def _fig3(an: Analysis, path: Path) -> Path:
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for i, (vid, s) in enumerate(an.series.items()):
+        ax.plot(s.t_s, s.gamma_dot, color=f"C{i}", lw=0.8, label=vid)
+    ax.axhline(an.scenario.fleet.speed, color="k", ls="--", lw=1, label="v_L")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("gamma-dot = v_r")
+    ax.legend(ncol=4)
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return path
