@@ -67,6 +67,13 @@ class RunResult:
         return self.wall_s / (self.steps * self.vehicles) * 1e6
 
 
+def _fleet_speed(nodes, gamma_at_tail: dict[str, float], span_ns: int) -> float:
+    if not gamma_at_tail or span_ns <= 0:
+        return float("nan")
+    covered = [n.vehicle.gamma - gamma_at_tail[n.vehicle.id] for n in nodes]
+    return sum(covered) / len(covered) / (span_ns * 1e-9)
+
+
 def git_revision() -> str:
     try:
         out = subprocess.run(
@@ -107,18 +114,19 @@ def run(
 
     dt_ns = s_to_ns(scn.clock.dt_s)
     n_steps = int(s_to_ns(scn.clock.duration_s) // dt_ns)
-    tail_from = n_steps - n_steps // 5      # the last fifth, for the fleet speed
-    rate_sum, rate_n = 0.0, 0
+    # Fleet speed over the last fifth: the gamma each vehicle covered, over the time.
+    # (An average of sampled gamma-dot would alias with the broadcast hold.)
+    tail_from = n_steps - n_steps // 5
+    gamma_at_tail: dict[str, float] = {}
     t0 = time.perf_counter()
     try:
         for k in range(n_steps):
             t = k * dt_ns
             netem.tick(t)
+            if k == tail_from:
+                gamma_at_tail = {n.vehicle.id: n.vehicle.gamma for n in nodes}
             for node in nodes:
-                out_k = node.tick(t)
-                if k >= tail_from and out_k.nav is not None:
-                    rate_sum += out_k.nav.gamma_dot
-                    rate_n += 1
+                node.tick(t)
             if recorder is not None:
                 recorder.tick(t)
             if progress is not None and (k % progress_every == 0 or k == n_steps - 1):
@@ -145,7 +153,7 @@ def run(
         steps=n_steps, sim_s=n_steps * dt_ns * 1e-9, wall_s=wall, vehicles=len(nodes),
         messages=writer.messages if writer else bus.published, rejected=rejected,
         final_gamma={n.vehicle.id: n.vehicle.gamma for n in nodes},
-        mean_gamma_dot_last_fifth=rate_sum / rate_n if rate_n else float("nan"),
+        mean_gamma_dot_last_fifth=_fleet_speed(nodes, gamma_at_tail, (n_steps - tail_from) * dt_ns),
         v_L=scn.fleet.speed, frames_sent=st.frames,
         fates=st.delivered + sum(st.dropped.values()), delivered=st.delivered,
         in_flight=channel.pending,

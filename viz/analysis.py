@@ -145,13 +145,17 @@ def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
            for thr in SETTLE_THRESHOLDS},
     }
 
-    # Fleet speed over the last fifth.
+    # Fleet speed over the last fifth: gamma covered over time taken, which is the
+    # exact time average of the piecewise-constant gamma-dot (averaging the 10 Hz
+    # samples of gamma-dot instead would alias with the broadcast hold).
     v_L = scn.fleet.speed
     speeds = {}
     for vid in order:
         s = series[vid]
-        tail = s.t_s >= s.t_s[0] + 0.8 * (s.t_s[-1] - s.t_s[0])
-        speeds[vid] = float(np.mean(s.gamma_dot[tail]))
+        i0 = int(np.searchsorted(s.t_s, s.t_s[0] + 0.8 * (s.t_s[-1] - s.t_s[0])))
+        i0 = min(i0, len(s.t_s) - 2) if len(s.t_s) > 1 else 0
+        dt = s.t_s[-1] - s.t_s[i0]
+        speeds[vid] = float((s.gamma[-1] - s.gamma[i0]) / dt) if dt > 0 else float(s.gamma_dot[-1])
     fleet_speed = float(np.mean(list(speeds.values())))
 
     # Path errors.

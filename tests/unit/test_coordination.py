@@ -1,0 +1,69 @@
+"""The three coordination laws, term by term."""
+
+from __future__ import annotations
+
+import pytest
+
+from agents.coordination import Coordinator
+
+S = 1_000_000_000
+
+
+def coord(law, **kw):
+    return Coordinator(law, k=kw.get("k", 0.1), v_L=0.5, assumed_delay_s=kw.get("tau", 5.0),
+                       stale_after_s=0.75, neighbours=kw.get("nb", ["a", "b"]))
+
+
+def test_no_neighbours_means_v_L_for_every_law():
+    for law in ("eq6", "remark6", "stamped"):
+        assert coord(law).rate(10 * S, 3.0) == (0.5, 0)
+
+
+def test_eq6_averages_errors_with_k_over_n():
+    c = coord("eq6")
+    c.receive("a", 2.0, 9 * S, 10 * S)
+    c.receive("b", 5.0, 9 * S, 10 * S)
+    v, n = c.rate(10 * S, 4.0)
+    assert n == 2
+    assert v == pytest.approx(0.5 - 0.1 / 2 * ((4 - 2) + (4 - 5)))
+
+
+def test_remark6_adds_the_assumed_delay_feedforward():
+    c = coord("remark6", tau=5.0)
+    c.receive("a", 4.0, 9 * S, 10 * S)
+    v, _ = c.rate(10 * S, 4.0)
+    assert v == pytest.approx((1 + 0.1 * 5.0) * 0.5)
+
+
+def test_stamped_extrapolates_from_the_senders_stamp():
+    c = coord("stamped")
+    c.receive("a", 10.0, 2 * S, 10 * S)          # stamped 8 s ago
+    v, _ = c.rate(10 * S, 14.0)
+    assert v == pytest.approx(0.5 - 0.1 * (14.0 - (10.0 + 0.5 * 8.0)))
+    assert v == pytest.approx(0.5)                 # exactly in formation despite the delay
+
+
+def test_stale_neighbours_are_not_active():
+    c = coord("eq6")
+    c.receive("a", 0.0, 0, 1 * S)
+    assert c.rate(1 * S + int(0.75 * S), 1.0)[1] == 1
+    assert c.rate(1 * S + int(0.76 * S), 1.0) == (0.5, 0)
+
+
+def test_older_frames_never_replace_newer_ones():
+    c = coord("eq6")
+    assert c.receive("a", 5.0, 5 * S, 10 * S)
+    assert not c.receive("a", 1.0, 4 * S, 10 * S)   # reordered: older stamp
+    assert not c.receive("a", 1.0, 5 * S, 10 * S)   # duplicate stamp
+    assert c.latest["a"].gamma == 5.0
+
+
+def test_frames_from_non_neighbours_are_refused():
+    c = coord("eq6", nb=["a"])
+    assert not c.receive("zz", 1.0, 0, 0)
+    assert c.rate(0, 1.0) == (0.5, 0)
+
+
+def test_unknown_law_is_an_error():
+    with pytest.raises(ValueError):
+        coord("eq7")

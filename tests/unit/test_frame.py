@@ -1,0 +1,100 @@
+"""The binary coordination frame: fits a 32-byte modem frame; strict decoder."""
+
+from __future__ import annotations
+
+import math
+import random
+import struct
+
+import pytest
+
+from shoal.frame import (
+    FRAME_BYTES,
+    MAX_MODEM_FRAME_BYTES,
+    CoordFrame,
+    FrameError,
+    decode_frame,
+    encode_frame,
+)
+
+
+def test_round_trip_random_frames():
+    rnd = random.Random(11)
+    chars = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-"
+    for _ in range(2000):
+        f = CoordFrame(
+            src="".join(rnd.choice(chars) for _ in range(rnd.randint(1, 8))),
+            seq=rnd.randrange(2**32),
+            t_ns=rnd.randrange(2**63),
+            gamma=rnd.uniform(-1e6, 1e6),
+        )
+        data = encode_frame(f)
+        assert len(data) == FRAME_BYTES <= MAX_MODEM_FRAME_BYTES
+        assert decode_frame(data) == f
+
+
+def good() -> bytes:
+    return encode_frame(CoordFrame("auv1", 42, 123_450_000_000, 79.5167))
+
+
+@pytest.mark.parametrize(
+    "data, kind",
+    [
+        (good()[:-1], "truncated"),
+        (b"", "truncated"),
+        (good() + b"\x00", "oversized"),
+        (good() * 2, "oversized"),
+        (good()[:5] + bytes([good()[5] ^ 0x01]) + good()[6:], "bad_crc"),
+    ],
+    ids=["minus-one-byte", "empty", "plus-one-byte", "doubled", "bit-flip"],
+)
+def test_rejects_malformed(data, kind):
+    with pytest.raises(FrameError) as err:
+        decode_frame(data)
+    assert err.value.kind == kind
+
+
+def _forge(version=0xA1, raw_id=b"auv1", seq=1, t_ns=1, gamma=1.0) -> bytes:
+    import binascii
+
+    body = struct.pack(">B8sIqd", version, raw_id, seq, t_ns, gamma)
+    return body + struct.pack(">H", binascii.crc_hqx(body, 0xFFFF))
+
+
+@pytest.mark.parametrize(
+    "kwargs, kind",
+    [
+        (dict(version=0xA2), "bad_version"),
+        (dict(gamma=math.nan), "bad_gamma"),
+        (dict(gamma=math.inf), "bad_gamma"),
+        (dict(t_ns=-5), "bad_stamp"),
+        (dict(raw_id=b""), "bad_id"),
+        (dict(raw_id=b"au\x00v1"), "bad_id"),
+        (dict(raw_id=b"auv/1"), "bad_id"),
+    ],
+)
+def test_rejects_well_checksummed_but_invalid(kwargs, kind):
+    with pytest.raises(FrameError) as err:
+        decode_frame(_forge(**kwargs))
+    assert err.value.kind == kind
+
+
+def test_rejects_non_bytes():
+    with pytest.raises(FrameError) as err:
+        decode_frame("not bytes")  # type: ignore[arg-type]
+    assert err.value.kind == "bad_type"
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        CoordFrame("toolongid", 0, 0, 0.0),
+        CoordFrame("a/b", 0, 0, 0.0),
+        CoordFrame("auv1", -1, 0, 0.0),
+        CoordFrame("auv1", 0, -1, 0.0),
+        CoordFrame("auv1", 0, 0, math.nan),
+    ],
+)
+def test_encoder_refuses_what_the_decoder_would_reject(frame):
+    with pytest.raises(FrameError):
+        encode_frame(frame)

@@ -1,0 +1,72 @@
+"""MCAP layout: channels per key, JSON Schema, attachments, metadata, truncated files."""
+
+from __future__ import annotations
+
+import json
+
+from mcap.reader import make_reader
+
+from fleet.runner import run
+from shoal import messages as m
+from shoal import scenario as sc
+from viz.mcap_io import read_recording
+
+
+def short_run(raw, tmp_path, seconds=20.0):
+    scn = sc.from_raw(raw, [f"clock.duration_s={seconds}"])
+    out = tmp_path / "run.mcap"
+    res = run(scn, out, scenario_toml="# the file as given\n")
+    return scn, out, res
+
+
+def test_layout_opens_with_the_standard_reader(raw, tmp_path):
+    scn, out, res = short_run(raw, tmp_path)
+    with open(out, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        topics = {c.topic for c in summary.channels.values()}
+        assert topics == {
+            *(f"shoal/paper/{v}/nav" for v in ("auv1", "auv2", "auv3")),
+            *(f"shoal/paper/{v}/acomms/tx" for v in ("auv1", "auv2", "auv3")),
+            *(f"shoal/paper/{v}/acomms/rx" for v in ("auv1", "auv2", "auv3")),
+            "shoal/paper/netem/events",
+        }
+        assert all(c.message_encoding == "json" for c in summary.channels.values())
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert set(schemas) == {"shoal.Nav", "shoal.AcommsTx", "shoal.AcommsRx", "shoal.ChannelEvent"}
+        assert all(s.encoding == "jsonschema" and json.loads(s.data) for s in schemas.values())
+        assert summary.statistics.message_count == res.messages
+        attachments = {a.name: a for a in reader.iter_attachments()}
+        assert attachments["scenario.toml"].data == b"# the file as given\n"
+        assert sc.from_raw(json.loads(attachments["scenario.json"].data)) == scn
+        meta = {md.name: md.metadata for md in reader.iter_metadata()}
+        assert meta["shoal"]["seed"] == "1" and meta["shoal"]["law"] == "remark6"
+        assert {"version", "git_revision"} <= set(meta["shoal"])
+        # nav at 10 Hz of sim time: 200 per vehicle in 20 s
+        navs = [msg for _, ch, msg in reader.iter_messages(topics=["shoal/paper/auv1/nav"])]
+        assert len(navs) == 200
+        assert navs[1].log_time - navs[0].log_time == 100_000_000
+        body = json.loads(navs[0].data)
+        for field in ("t_ns", "vehicle_id", "position_m", "quaternion", "velocity_mps", "omega_radps",
+                      "gamma", "gamma_dot", "e_norm_m"):
+            assert field in body
+
+
+def test_truncated_file_is_read_as_far_as_it_goes(raw, tmp_path):
+    _, out, res = short_run(raw, tmp_path, seconds=200.0)
+    data = out.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    full, part = read_recording(out), read_recording(cut)
+    assert not full.truncated and part.truncated
+    assert 0 < len(part.messages) < len(full.messages)
+    assert part.messages == full.messages[: len(part.messages)]
+    assert part.scenario == full.scenario
+
+
+def test_reader_decodes_every_message_type(raw, tmp_path):
+    _, out, res = short_run(raw, tmp_path)
+    rec = read_recording(out)
+    kinds = {type(msg) for _, msg in rec.messages}
+    assert kinds == {m.Nav, m.AcommsTx, m.AcommsRx, m.ChannelEvent}
+    assert len(rec.messages) == res.messages

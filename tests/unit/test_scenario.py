@@ -1,0 +1,189 @@
+"""Scenario loading: the paper's values, overrides, and one clear line per bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from fleet.cli import main
+from shoal import scenario as sc
+from tests.conftest import PAPER
+
+
+def test_paper_scenario_is_control_md_section_4(paper_raw):
+    s = sc.from_raw(paper_raw)
+    assert s.fleet.speed == 0.5 and s.coordination.k == 0.1
+    assert s.coordination.law == "remark6" and s.coordination.assumed_delay_s == 5.0
+    assert s.coordination.broadcast_period_s == 0.5 and s.clock.dt_s == 0.05
+    assert s.channel.latency_s == 5.0
+    assert (s.channel.outage.period_s, s.channel.outage.down_fraction) == (10.0, 0.75)
+    by_id = {v.id: v for v in s.vehicle}
+    assert by_id["auv2"].hears == ["auv1", "auv3"]
+    assert by_id["auv1"].hears == ["auv2"] and by_id["auv3"].hears == ["auv2"]
+    assert [by_id[i].path_offset_m[2] for i in ("auv1", "auv2", "auv3")] == [-10.0, -5.0, 0.0]
+    assert by_id["auv1"].gamma0 - by_id["auv2"].gamma0 == pytest.approx(9.03, abs=0.005)
+    assert by_id["auv1"].gamma0 - by_id["auv3"].gamma0 == pytest.approx(13.92, abs=0.005)
+
+
+def test_overrides_apply_before_validation(paper_raw):
+    s = sc.from_raw(paper_raw, ["coordination.law=stamped", "channel.bernoulli.p=0.25",
+                                "vehicle.auv2.gamma0=70", "clock.duration_s=12",
+                                "vehicle.auv1.params.tau_u_max_n=5"])
+    assert s.coordination.law == "stamped" and s.channel.bernoulli.p == 0.25
+    assert s.vehicle[1].gamma0 == 70.0 and s.clock.duration_s == 12.0
+    assert s.vehicle_params(s.vehicle[0]).tau_u_max_n == 5.0
+
+
+def test_resolved_scenario_round_trips(paper_raw):
+    s = sc.from_raw(paper_raw)
+    assert sc.from_raw(sc.to_builtins(s)) == s
+
+
+def _vehicle(raw, vid):
+    return next(v for v in raw["vehicle"] if v["id"] == vid)
+
+
+BAD_CASES = {
+    "unknown key": (lambda r: r["fleet"].update(sped=1.0), "fleet.sped", "unknown key"),
+    "unknown top-level table": (lambda r: r.update(chanel={}), "chanel", "unknown key"),
+    "wrong type": (lambda r: r["fleet"].update(speed="fast"), "fleet.speed", "expected a number"),
+    "wrong type in a vehicle": (lambda r: _vehicle(r, "auv1").update(gamma0="x"),
+                                "vehicle[0].gamma0", "expected a number"),
+    "unknown neighbour id": (lambda r: _vehicle(r, "auv1").update(hears=["auv9"]),
+                             "vehicle.auv1.hears", "unknown vehicle id 'auv9'"),
+    "missing path key": (lambda r: _vehicle(r, "auv2").pop("path"),
+                         "vehicle[1].path", "required key is missing"),
+    "undefined path": (lambda r: _vehicle(r, "auv2").update(path="spiral"),
+                       "vehicle.auv2.path", "not defined"),
+    "non-positive coordination gain": (lambda r: r["coordination"].update(k=0.0),
+                                       "coordination.k", "> 0"),
+    "negative path-following gain": (lambda r: r["path_following"].update(k=-0.2),
+                                     "path_following.k", "> 0"),
+    "non-positive broadcast period": (lambda r: r["coordination"].update(broadcast_period_s=0),
+                                      "coordination.broadcast_period_s", "> 0"),
+    "non-positive outage period": (lambda r: r["channel"]["outage"].update(period_s=-10),
+                                   "channel.outage.period_s", "> 0"),
+    "bad law": (lambda r: r["coordination"].update(law="magic"), "coordination.law", "invalid value"),
+    "probability above one": (lambda r: r["channel"]["bernoulli"].update(p=1.5),
+                              "channel.bernoulli.p", "<= 1"),
+    "unknown model preset": (lambda r: _vehicle(r, "auv3").update(model="sirene"),
+                             "vehicle.auv3.model", "unknown preset"),
+    "unknown vehicle parameter": (lambda r: _vehicle(r, "auv3").update(params={"mass": 1.0}),
+                                  "vehicle.auv3.params.mass", "unknown vehicle parameter"),
+    "duplicate id": (lambda r: _vehicle(r, "auv3").update(id="auv1"), "vehicle[2].id", "duplicate"),
+    "self in hears": (lambda r: _vehicle(r, "auv2").update(hears=["auv2"]),
+                      "vehicle.auv2.hears", "itself"),
+    "nan value": (lambda r: r["fleet"].update(speed_dot=float("nan")), "fleet.speed_dot", "finite"),
+    "short vector": (lambda r: _vehicle(r, "auv1").update(start_position_m=[1.0, 2.0]),
+                     "vehicle[0].start_position_m", "length 3"),
+    "no vehicles": (lambda r: r.update(vehicle=[]), "vehicle", "length >= 1"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_CASES), ids=list(BAD_CASES))
+def test_bad_input_names_the_key_and_the_problem(raw, case):
+    mutate, key, problem = BAD_CASES[case]
+    mutate(raw)
+    with pytest.raises(sc.ScenarioError) as err:
+        sc.from_raw(raw)
+    text = str(err.value)
+    assert "\n" not in text
+    assert text.startswith(f"{key}: "), text
+    assert problem in text, text
+
+
+def _write(tmp_path, raw) -> str:
+    """Serialise a raw table back to TOML (small writer: the tests' only need)."""
+    import json
+
+    lines = []
+
+    def value(v):
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, dict):
+            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        return repr(v)
+
+    for k, v in raw.items():
+        if not isinstance(v, dict | list):
+            lines.append(f"{k} = {value(v)}")
+    for k, v in raw.items():
+        if isinstance(v, dict):
+            lines.append(f"[{k}]")
+            lines += [f"{a} = {value(b)}" for a, b in v.items()]
+        elif isinstance(v, list) and k == "vehicle":
+            for item in v:
+                lines.append("[[vehicle]]")
+                lines += [f"{a} = {value(b)}" for a, b in item.items()]
+    path = tmp_path / "s.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+@pytest.mark.parametrize("case", ["unknown key", "wrong type", "unknown neighbour id",
+                                  "missing path key", "non-positive coordination gain",
+                                  "non-positive broadcast period"])
+def test_cli_exits_2_with_one_line(raw, tmp_path, capsys, case):
+    mutate, key, problem = BAD_CASES[case]
+    mutate(raw)
+    path = _write(tmp_path, raw)
+    rc = main(["sim", path, "--out", str(tmp_path / "x.mcap"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2
+    assert len(err) == 1, err
+    assert key in err[0] and problem in err[0]
+    assert "Traceback" not in err[0]
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["sim", "nope.toml"], "not found"),
+        (["sim", str(PAPER), "--duration-s", "-3"], "--duration-s"),
+        (["sim", str(PAPER), "--duration-s", "abc"], "--duration-s"),
+        (["sim", str(PAPER), "--seed", "-1"], "--seed"),
+        (["sim", str(PAPER), "--set", "fleet.speed"], "key=value"),
+        (["sim", str(PAPER), "--set", "vehicle.auv7.gamma0=1"], "vehicle.auv7"),
+        (["sim", str(PAPER), "--set", "coordination.k=-1"], "coordination.k"),
+        (["analyze", "missing.mcap"], "not found"),
+    ],
+)
+def test_cli_bad_values(argv, needle, capsys):
+    assert run_cli(argv + ["--quiet"] if argv[0] == "sim" else argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
+
+
+def run_cli(argv: list[str]) -> int:
+    """``main`` as the console script runs it: argparse errors exit via SystemExit."""
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return exc.code
+
+
+def test_analyze_rejects_a_file_that_is_not_mcap(tmp_path, capsys):
+    bogus = tmp_path / "bogus.mcap"
+    bogus.write_bytes(b"this is not an mcap file")
+    assert main(["analyze", str(bogus)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bogus.mcap" in err[0]
+
+
+def test_console_script_exit_code(tmp_path):
+    """The installed `shoal` entry point, as a user runs it."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "sim", str(PAPER), "--set", "fleet.speed=0", "--quiet"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (
+        f"shoal sim: error: {PAPER}: fleet.speed: expected a number > 0.0"
+    )
