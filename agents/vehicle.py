@@ -116,7 +116,7 @@ class Vehicle:
             out.nav = self._nav(t_ns, x, gamma, v_r, e, pd, tau, n_active)
             self._next_nav_ns += self.nav_ns
 
-        self.x = dynamics.step(x, tau, self.model.packed, self.dt_s)
+        self.x = dynamics.step(x, tau, self.model.fast, self.dt_s)
         self.gamma = gamma + v_r * self.dt_s
         self.t_ns = t_ns + self.dt_ns
         self.counters.steps += 1

@@ -38,6 +38,9 @@ def check_fleet_name(name: str) -> str:
     return name
 
 
+_CLASSIFIED: dict[tuple[str, str], tuple[str, str | None]] = {}
+
+
 @dataclass(frozen=True, slots=True)
 class Keys:
     """Key expressions of one fleet."""
@@ -77,10 +80,18 @@ class Keys:
         return f"{ROOT}/{self.fleet}/*/acomms/tx"
 
     def classify(self, key: str) -> tuple[str, str | None]:
-        """Return ``(kind, vehicle_id)`` for a key of this fleet.
+        """Return ``(kind, vehicle_id)`` for a key of this fleet (memoised).
 
         ``kind`` is one of ``nav``, ``tx``, ``rx``, ``events``, ``other``.
         """
+        hit = _CLASSIFIED.get((self.fleet, key))
+        if hit is None:
+            if len(_CLASSIFIED) > 100_000:   # bounded: garbage keys must not grow it forever
+                _CLASSIFIED.clear()
+            hit = _CLASSIFIED[(self.fleet, key)] = self._classify(key)
+        return hit
+
+    def _classify(self, key: str) -> tuple[str, str | None]:
         parts = key.split("/")
         if len(parts) < 3 or parts[0] != ROOT or parts[1] != self.fleet:
             return "other", None

@@ -12,14 +12,16 @@ binary frame of ``shoal.frame``; ``AcommsTx``/``AcommsRx`` wrap it with metadata
 
 from __future__ import annotations
 
-import math
 from typing import Annotated, Literal
 
 import msgspec
-from msgspec.structs import astuple
 
-Vec3 = tuple[float, float, float]
-Quat = tuple[float, float, float, float]
+# Every float on the bus is finite: the bounds reject NaN (comparisons fail) and
+# +-inf inside msgspec's C decoder, at no measurable cost, and the JSON Schema
+# states them. (A Python pass over the fields cost 3 us per message, measured.)
+Finite = Annotated[float, msgspec.Meta(ge=-1e300, le=1e300)]
+Vec3 = tuple[Finite, Finite, Finite]
+Quat = tuple[Finite, Finite, Finite, Finite]
 NonNegInt = Annotated[int, msgspec.Meta(ge=0)]
 VehicleId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,8}$")]
 
@@ -38,10 +40,10 @@ class Nav(Message, tag="nav/1"):
     rpy_rad: Vec3                    # roll, pitch, yaw: for humans only, derived from quaternion
     velocity_mps: Vec3               # body-frame linear velocity (u, v, w)
     omega_radps: Vec3                # body-frame angular velocity (p, q, r)
-    gamma: float                     # coordination state (path parameter)
-    gamma_dot: float                 # commanded rate v_r
+    gamma: Finite                     # coordination state (path parameter)
+    gamma_dot: Finite                 # commanded rate v_r
     e_m: Vec3                        # path-following error e (body frame)
-    e_norm_m: float                  # |e|
+    e_norm_m: Finite                  # |e|
     path_point_m: Vec3               # p_d(gamma), the point being chased
     tau: Vec3                        # applied (tau_u [N], tau_q [N m], tau_r [N m])
     neighbours_active: NonNegInt     # |N_i(t)|
@@ -63,8 +65,8 @@ class AcommsRx(Message, tag="acomms_rx/1"):
     src: VehicleId
     seq: NonNegInt
     t_tx_ns: NonNegInt
-    travel_s: float
-    range_m: float | None            # slant range at transmit, when geometry is known
+    travel_s: Finite
+    range_m: Finite | None           # slant range at transmit, when geometry is known
     frame: bytes
 
 
@@ -86,7 +88,7 @@ class ChannelEvent(Message, tag="channel_event/1"):
     fate: Fate
     reason: str | None = None        # set for drops: "outage", "bernoulli", ...
     t_rx_ns: int | None = None       # set for deliveries
-    range_m: float | None = None
+    range_m: Finite | None = None
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (Nav, AcommsTx, AcommsRx, ChannelEvent)
@@ -115,32 +117,13 @@ def encode_json(msg: Message) -> bytes:
     return _json_enc.encode(msg)
 
 
-def _check_finite(msg: Message) -> Message:
-    """Reject NaN and infinities anywhere in a message.
-
-    One pass summing every float: NaN and +-inf propagate through the sum, and a
-    finite sum is only impossible for magnitudes near 1e308, which are rejected
-    too (no field of shoal has a meaning there). 3x faster than a per-field test.
-    """
-    acc = 0.0
-    for value in astuple(msg):
-        t = type(value)
-        if t is float:
-            acc += value
-        elif t is tuple:
-            acc += sum(value)
-    if not math.isfinite(acc):
-        raise DecodeError(f"{type(msg).__name__} holds a non-finite number")
-    return msg
-
-
 def decode(data: bytes, kind: type[Message] | None = None) -> AnyMessage:
     """Strict msgpack decode; ``kind`` restricts the accepted type."""
     try:
         msg = (_mp_dec[kind] if kind else _mp_dec_any).decode(data)
     except (msgspec.DecodeError, msgspec.ValidationError) as exc:
         raise DecodeError(str(exc)) from None
-    return _check_finite(msg)
+    return msg
 
 
 def decode_json(data: bytes, kind: type[Message] | None = None) -> AnyMessage:
@@ -148,7 +131,7 @@ def decode_json(data: bytes, kind: type[Message] | None = None) -> AnyMessage:
         msg = (_json_dec[kind] if kind else _json_dec_any).decode(data)
     except (msgspec.DecodeError, msgspec.ValidationError) as exc:
         raise DecodeError(str(exc)) from None
-    return _check_finite(msg)
+    return msg
 
 
 def json_schema(kind: type[Message]) -> dict:

@@ -44,7 +44,8 @@ class McapRunWriter:
         self._w.start(profile="", library=f"shoal/{__version__}")
         self._schemas: dict[type, int] = {}
         self._channels: dict[str, int] = {}
-        self._seq: Counter = Counter()
+        self._seq: Counter = Counter()              # raw channels
+        self._slots: dict[str, list[int]] = {}     # topic -> [channel id, sequence]
         self.messages = 0
         self._w.add_attachment(0, 0, "scenario.toml", "application/toml", scenario_toml.encode())
         self._w.add_attachment(
@@ -73,10 +74,12 @@ class McapRunWriter:
         return cid
 
     def write(self, topic: str, msg: m.Message) -> None:
-        cid = self._channel(topic, type(msg))
-        self._seq[cid] += 1
+        slot = self._slots.get(topic)
+        if slot is None:
+            slot = self._slots[topic] = [self._channel(topic, type(msg)), 0]
+        slot[1] += 1
         t = msg.t_ns
-        self._w.add_message(cid, t, m.encode_json(msg), t, self._seq[cid])
+        self._w.add_message(slot[0], t, m.encode_json(msg), t, slot[1])
         self.messages += 1
 
     def write_raw(self, topic: str, payload: bytes, t_ns: int) -> None:

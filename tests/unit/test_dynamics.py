@@ -46,21 +46,21 @@ def test_yaw_rotates_body_x_to_east():
 def test_restoring_roll_moment_is_minus_B_h_phi():
     phi = 0.01
     B, h = 304.4, 0.02
-    d = D.rhs(state(rpy=(phi, 0, 0)), REST, REMUS.packed)
+    d = D.rhs(state(rpy=(phi, 0, 0)), REST, REMUS.fast)
     moment = d[10] * REMUS.packed[3]            # J11 p-dot at rest = restoring moment K
     assert moment == pytest.approx(-B * h * math.sin(phi), rel=1e-9)
     assert moment == pytest.approx(-B * h * phi, rel=1e-4)
 
 
 def test_pitch_restoring_sign():
-    d = D.rhs(state(rpy=(0, 0.05, 0)), REST, REMUS.packed)
+    d = D.rhs(state(rpy=(0, 0.05, 0)), REST, REMUS.fast)
     assert d[11] < 0                               # nose up -> pitch-down moment
 
 
 def test_quaternion_stays_unit_over_a_long_manoeuvre():
     x = state(nu=(1.0, 0.1, 0.05), omega=(0.3, 0.2, 0.4))
     for _ in range(5000):
-        x = D.step(x, (5.0, 1.0, -1.0), REMUS.packed, 0.05)
+        x = D.step(x, (5.0, 1.0, -1.0), REMUS.fast, 0.05)
     assert math.sqrt(sum(c * c for c in x[3:7])) == pytest.approx(1.0, abs=1e-14)
 
 
@@ -73,7 +73,7 @@ def test_energy_never_rises_without_thrust():
         e_prev = D.energy(x, REMUS.packed)
         e0 = e_prev
         for _ in range(400):
-            x = D.step(x, REST, REMUS.packed, 0.05)
+            x = D.step(x, REST, REMUS.fast, 0.05)
             e = D.energy(x, REMUS.packed)
             assert e <= e_prev + 1e-9
             e_prev = e
@@ -88,7 +88,7 @@ def test_coriolis_and_restoring_terms_conserve_energy():
     x = state(rpy=(0.2, -0.1, 0.5), nu=(0.8, -0.3, 0.2), omega=(0.4, -0.2, 0.3))
     e0 = D.energy(x, model.packed)
     for _ in range(400):
-        x = D.step(x, REST, model.packed, 0.01)
+        x = D.step(x, REST, model.fast, 0.01)
     assert D.energy(x, model.packed) == pytest.approx(e0, rel=1e-7)
 
 
@@ -115,7 +115,7 @@ def test_surge_decay_matches_linear_damping_solution():
     model = D.Model.from_params(resolve_params("remus100", zero_quad))
     x = state(nu=(1.0, 0.0, 0.0))
     for _ in range(200):
-        x = D.step(x, REST, model.packed, 0.05)
+        x = D.step(x, REST, model.fast, 0.05)
     t = 200 * 0.05
     assert x[7] == pytest.approx(math.exp(-1.59 * t / 31.87), rel=1e-9)
     # and the position is the integral of that velocity
