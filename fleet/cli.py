@@ -41,6 +41,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _nonneg_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
+    return value
+
+
 def _seed(text: str) -> int:
     try:
         value = int(text)
@@ -96,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("recording", metavar="RUN.mcap")
     a.add_argument("--json", action="store_true", help="print the full report as JSON")
     a.add_argument("--plots", metavar="DIR", help="write fig1/fig2/fig3 PNGs into DIR")
-    a.add_argument("--after-s", type=float, default=300.0, metavar="S",
+    a.add_argument("--after-s", type=_nonneg_float, default=300.0, metavar="S",
                    help="path errors are reported as maxima over t >= S (default 300)")
     return parser
 
@@ -147,6 +157,7 @@ def cmd_sim(args) -> int:
         "frames_sent": res.frames_sent,
         "delivered": res.delivered,
         "fates": res.fates,
+        "in_flight": res.in_flight,
         "delivery_ratio": round(res.delivery_ratio, 4),
         "messages_recorded": res.messages if out else 0,
         "rejected": res.rejected,
@@ -162,7 +173,8 @@ def cmd_sim(args) -> int:
                         f"(mean gamma-dot, last fifth; ratio "
                         f"{res.mean_gamma_dot_last_fifth / res.v_L:.4f})"),
         ("delivery ratio", f"{res.delivery_ratio:.4f}  ({res.delivered} of {res.fates} fates; "
-                           f"{res.frames_sent} frames sent)"),
+                           f"{res.frames_sent} frames sent"
+                           + (f"; {res.in_flight} still in flight at the end)" if res.in_flight else ")")),
     ]
     if out:
         rows.append(("recording", f"{out}  ({res.messages} messages, "

@@ -134,7 +134,7 @@ def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
     for (a, b), err in pairs.items():
         coord_pairs[f"{a}-{b}"] = {
             "initial": _r(err[0]),
-            "final": _r(err[-1]),
+            "final": _r(err[-1], 6),
             **{f"settle_{thr:g}_s": _r(settle_time(grid, err, thr), 2) for thr in SETTLE_THRESHOLDS},
         }
     worst = np.max(np.abs(np.stack(list(pairs.values()))), axis=0) if pairs else np.zeros_like(grid)
