@@ -25,7 +25,7 @@ from netem.node import NetemNode
 from shoal import __version__
 from shoal import scenario as sc
 from shoal.bus import MemoryBus
-from shoal.clock import s_to_ns
+from shoal.clock import DiscreteClock, s_to_ns
 from shoal.keys import Keys
 from viz.mcap_io import McapRunWriter
 from viz.recorder import RecorderNode
@@ -118,10 +118,11 @@ def run(
     # (An average of sampled gamma-dot would alias with the broadcast hold.)
     tail_from = n_steps - n_steps // 5
     gamma_at_tail: dict[str, float] = {}
+    clock = DiscreteClock(dt_ns)
     t0 = time.perf_counter()
     try:
         for k in range(n_steps):
-            t = k * dt_ns
+            t = clock.t_ns
             netem.tick(t)
             if k == tail_from:
                 gamma_at_tail = {n.vehicle.id: n.vehicle.gamma for n in nodes}
@@ -131,6 +132,7 @@ def run(
                 recorder.tick(t)
             if progress is not None and (k % progress_every == 0 or k == n_steps - 1):
                 progress(k + 1, n_steps)
+            clock.advance()
     finally:
         wall = time.perf_counter() - t0
         rejected: dict[str, int] = {}
