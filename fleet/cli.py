@@ -31,24 +31,20 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
-    return value
+def _float_arg(strictly_positive: bool):
+    """argparse type: a finite number > 0 (or >= 0)."""
+    bound = "> 0" if strictly_positive else ">= 0"
 
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(value) or value < 0 or (strictly_positive and value == 0):
+            raise argparse.ArgumentTypeError(f"{text!r} must be a finite number {bound}")
+        return value
 
-def _nonneg_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
-    return value
+    return parse
 
 
 def _seed(text: str) -> int:
@@ -89,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", metavar="SCENARIO", help="scenario TOML, e.g. scenarios/paper.toml")
     p.add_argument("--out", "-o", metavar="RUN.mcap",
                    help="recording to write (default: runs/<scenario name>.mcap)")
-    p.add_argument("--duration-s", type=_positive_float, metavar="S",
+    p.add_argument("--duration-s", type=_float_arg(strictly_positive=True), metavar="S",
                    help="simulated seconds (overrides clock.duration_s)")
     p.add_argument("--seed", type=_seed, metavar="N", help="random seed (overrides seed)")
     p.add_argument("--no-record", action="store_true", help="run without writing a recording")
@@ -106,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("recording", metavar="RUN.mcap")
     a.add_argument("--json", action="store_true", help="print the full report as JSON")
     a.add_argument("--plots", metavar="DIR", help="write fig1/fig2/fig3 PNGs into DIR")
-    a.add_argument("--after-s", type=_nonneg_float, default=300.0, metavar="S",
+    a.add_argument("--after-s", type=_float_arg(strictly_positive=False), default=300.0, metavar="S",
                    help="path errors are reported as maxima over t >= S (default 300)")
     return parser
 
