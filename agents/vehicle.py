@@ -19,7 +19,7 @@ from agents import dynamics
 from agents.control import Gains, path_following
 from agents.coordination import Coordinator
 from shoal import messages as m
-from shoal.bus import Bus
+from shoal.bus import Bus, Inbox
 from shoal.clock import s_to_ns
 from shoal.frame import CoordFrame, FrameError, decode_frame, encode_frame
 from shoal.keys import Keys
@@ -150,14 +150,27 @@ class Vehicle:
 
 
 class VehicleNode:
-    """Binds a ``Vehicle`` to a ``Bus``: callbacks enqueue, ``tick`` does the work."""
+    """Binds a ``Vehicle`` to a ``Bus``: callbacks enqueue, ``tick`` does the work.
 
-    def __init__(self, vehicle: Vehicle, bus: Bus, keys: Keys) -> None:
+    Receives ``acomms/rx`` (frames for this vehicle) and the medium's topology
+    (whom this vehicle hears: it changes when vehicles join at run time);
+    publishes ``nav``, ``acomms/tx`` and, on ``announce()``, whom it hears and who
+    hears it, so that netem can route frames to and from a vehicle it did not know.
+    """
+
+    def __init__(self, vehicle: Vehicle, bus: Bus, keys: Keys, heard_by: list[str] = ()) -> None:
         self.vehicle, self.bus, self.keys = vehicle, bus, keys
-        self._inbox: list[m.AcommsRx] = []
+        self.heard_by = list(heard_by)
+        self.inbox = Inbox()
+        self.topology = Inbox()
+        self._pending: list[m.AcommsRx] = []      # received, arrival time not reached yet
         self.rejected: Counter = Counter()
-        self._sub = bus.subscribe(keys.rx(vehicle.id), self._on_rx)
+        self._subs = [
+            bus.subscribe(keys.rx(vehicle.id), self._on_rx),
+            bus.subscribe(keys.topology, self._on_topology),
+        ]
         self._token = bus.declare_token(keys.alive("agent", vehicle.id))
+        self._announced = False
 
     def _on_rx(self, key: str, payload: bytes) -> None:
         try:
@@ -165,14 +178,37 @@ class VehicleNode:
         except m.DecodeError:
             self.rejected["rx_decode"] += 1
             return
-        self._inbox.append(msg)
+        self.inbox.put(msg)
+
+    def _on_topology(self, key: str, payload: bytes) -> None:
+        try:
+            msg = m.decode(payload, m.Topology)
+        except m.DecodeError:
+            self.rejected["topology_decode"] += 1
+            return
+        self.topology.put(msg)
+
+    def announce(self, t_ns: int) -> None:
+        msg = m.Announce(t_ns=t_ns, vehicle_id=self.vehicle.id,
+                         hears=sorted(self.vehicle.coord.neighbours), heard_by=self.heard_by)
+        self.bus.publish(self.keys.announce(self.vehicle.id), m.encode(msg))
+        self._announced = True
 
     def tick(self, t_ns: int) -> StepOutput:
-        due = [rx for rx in self._inbox if rx.t_ns <= t_ns]
-        if len(due) != len(self._inbox):
-            self._inbox = [rx for rx in self._inbox if rx.t_ns > t_ns]
-        else:
-            self._inbox = []
+        if not self._announced:
+            self.announce(t_ns)
+        if len(self.topology):
+            latest = self.topology.drain()[-1]
+            mine = latest.hears.get(self.vehicle.id)
+            if mine is not None and set(mine) != self.vehicle.coord.neighbours:
+                self.vehicle.coord.set_neighbours(mine)
+        if len(self.inbox):
+            self._pending.extend(self.inbox.drain())
+        due: list[m.AcommsRx] = []
+        if self._pending:
+            due = [rx for rx in self._pending if rx.t_ns <= t_ns]
+            self._pending = [rx for rx in self._pending if rx.t_ns > t_ns] if len(due) < len(
+                self._pending) else []
         out = self.vehicle.step(t_ns, due)
         if out.nav is not None:
             self.bus.publish(self.keys.nav(self.vehicle.id), m.encode(out.nav))
@@ -181,5 +217,6 @@ class VehicleNode:
         return out
 
     def close(self) -> None:
-        self._sub.undeclare()
+        for sub in self._subs:
+            sub.undeclare()
         self._token.undeclare()

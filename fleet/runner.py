@@ -92,8 +92,9 @@ def run(
     """Run ``scn`` to ``clock.duration_s``; record to ``out`` (MCAP) unless None."""
     keys = Keys(scn.fleet.name)
     bus = MemoryBus()
-    channel = AcousticChannel(scn.channel, {v.id: list(v.hears) for v in scn.vehicle}, scn.seed)
-    netem = NetemNode(channel, bus, keys)
+    hears = {v.id: list(v.hears) for v in scn.vehicle}
+    channel = AcousticChannel(scn.channel, hears, scn.seed)
+    netem = NetemNode(channel, bus, keys, hears)
     nodes = [VehicleNode(Vehicle(v, scn), bus, keys) for v in scn.vehicle]
     writer = recorder = None
     if out is not None:

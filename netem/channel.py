@@ -132,6 +132,9 @@ class AcousticChannel:
             out.append((rx, ev))
         return out
 
+    def next_due_ns(self) -> int | None:
+        return self._queue[0][0] if self._queue else None
+
     @property
     def pending(self) -> int:
         return len(self._queue)

@@ -10,6 +10,7 @@ their ``step``.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from typing import Protocol
 
@@ -17,6 +18,32 @@ from shoal.keys import keyexpr_matches
 
 Callback = Callable[[str, bytes], None]
 LivelinessCallback = Callable[[str, bool], None]
+
+
+class Inbox:
+    """What bus callbacks put and a node's ``tick`` drains: thread-safe (Zenoh calls
+    back on its own threads), optionally setting an event to wake a waiting loop."""
+
+    __slots__ = ("_items", "_lock", "wake")
+
+    def __init__(self, wake: threading.Event | None = None) -> None:
+        self._items: list = []
+        self._lock = threading.Lock()
+        self.wake = wake
+
+    def put(self, item) -> None:
+        with self._lock:
+            self._items.append(item)
+        if self.wake is not None:
+            self.wake.set()
+
+    def drain(self) -> list:
+        with self._lock:
+            items, self._items = self._items, []
+        return items
+
+    def __len__(self) -> int:
+        return len(self._items)
 
 
 class Subscription(Protocol):

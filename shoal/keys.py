@@ -56,9 +56,19 @@ class Keys:
     def rx(self, vid: str) -> str:
         return f"{ROOT}/{self.fleet}/{vid}/acomms/rx"
 
+    def announce(self, vid: str) -> str:
+        return f"{ROOT}/{self.fleet}/{vid}/announce"
+
+    def stats(self, vid: str) -> str:
+        return f"{ROOT}/{self.fleet}/{vid}/stats"
+
     @property
     def events(self) -> str:
         return f"{ROOT}/{self.fleet}/netem/events"
+
+    @property
+    def topology(self) -> str:
+        return f"{ROOT}/{self.fleet}/netem/topology"
 
     @property
     def clock(self) -> str:
@@ -79,10 +89,26 @@ class Keys:
     def all_tx(self) -> str:
         return f"{ROOT}/{self.fleet}/*/acomms/tx"
 
+    @property
+    def all_announce(self) -> str:
+        return f"{ROOT}/{self.fleet}/*/announce"
+
+    @property
+    def all_alive(self) -> str:
+        return f"{ROOT}/{self.fleet}/alive/**"
+
+    def parse_alive(self, key: str) -> tuple[str, str] | None:
+        """``(role, id)`` of a liveliness key of this fleet, else None."""
+        parts = key.split("/")
+        if len(parts) == 5 and parts[:3] == [ROOT, self.fleet, "alive"]:
+            return parts[3], parts[4]
+        return None
+
     def classify(self, key: str) -> tuple[str, str | None]:
         """Return ``(kind, vehicle_id)`` for a key of this fleet (memoised).
 
-        ``kind`` is one of ``nav``, ``tx``, ``rx``, ``events``, ``other``.
+        ``kind`` is one of ``nav``, ``tx``, ``rx``, ``announce``, ``stats``, ``events``,
+        ``topology``, ``clock``, ``other``.
         """
         hit = _CLASSIFIED.get((self.fleet, key))
         if hit is None:
@@ -98,9 +124,13 @@ class Keys:
         rest = parts[2:]
         if rest == ["netem", "events"]:
             return "events", None
-        if len(rest) == 2 and rest[1] == "nav":
-            return "nav", rest[0]
-        if len(rest) == 3 and rest[1] == "acomms" and rest[2] in ("tx", "rx"):
+        if rest == ["netem", "topology"]:
+            return "topology", None
+        if rest == ["clock"]:
+            return "clock", None
+        if len(rest) == 2 and rest[1] in ("nav", "announce", "stats") and ID_RE.match(rest[0]):
+            return rest[1], rest[0]
+        if len(rest) == 3 and rest[1] == "acomms" and rest[2] in ("tx", "rx") and ID_RE.match(rest[0]):
             return rest[2], rest[0]
         return "other", None
 

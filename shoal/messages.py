@@ -91,8 +91,59 @@ class ChannelEvent(Message, tag="channel_event/1"):
     range_m: Finite | None = None
 
 
-MESSAGE_TYPES: tuple[type[Message], ...] = (Nav, AcommsTx, AcommsRx, ChannelEvent)
-AnyMessage = Nav | AcommsTx | AcommsRx | ChannelEvent
+class Membership(Message, tag="membership/1"):
+    """A process joined or was lost (from liveliness), published by netem on the events key."""
+
+    t_ns: NonNegInt
+    role: Literal["agent", "netem", "recorder", "viewer", "launcher"]
+    vehicle_id: str
+    change: Literal["joined", "lost"]
+
+
+class Announce(Message, tag="announce/1"):
+    """A vehicle tells the medium whom it hears and who hears it (joins at run time)."""
+
+    t_ns: NonNegInt
+    vehicle_id: VehicleId
+    hears: list[VehicleId]
+    heard_by: list[VehicleId] = []
+
+
+class Topology(Message, tag="topology/1"):
+    """The medium's current hears-map: ``hears[dst]`` lists the senders dst receives."""
+
+    t_ns: NonNegInt
+    hears: dict[VehicleId, list[VehicleId]]
+
+
+class ClockInfo(Message, tag="clock/1"):
+    """The fleet's paced clock: t_sim = (wall_ns - epoch_wall_ns) * rtf."""
+
+    epoch_wall_ns: int
+    rtf: Annotated[float, msgspec.Meta(gt=0, le=1e6)]
+
+
+class AgentStats(Message, tag="agent_stats/1"):
+    """An agent's health, every second of wall time and once at exit."""
+
+    t_ns: NonNegInt
+    vehicle_id: VehicleId
+    steps: NonNegInt
+    late_steps: NonNegInt
+    max_lag_ms: Finite
+    frames_used: NonNegInt
+    rejected: dict[str, NonNegInt]
+    lateness_ns: list[int]           # per frame used since the last report: step time - arrival
+    final: bool = False
+
+
+MESSAGE_TYPES: tuple[type[Message], ...] = (
+    Nav, AcommsTx, AcommsRx, ChannelEvent, Membership, Announce, Topology, ClockInfo, AgentStats,
+)
+AnyMessage = (
+    Nav | AcommsTx | AcommsRx | ChannelEvent | Membership | Announce | Topology | ClockInfo | AgentStats
+)
+EventMessage = ChannelEvent | Membership
 
 
 class DecodeError(ValueError):
@@ -101,9 +152,9 @@ class DecodeError(ValueError):
 
 _mp_enc = msgspec.msgpack.Encoder()
 _json_enc = msgspec.json.Encoder()
-_mp_dec = {t: msgspec.msgpack.Decoder(t) for t in MESSAGE_TYPES}
+_mp_dec = {t: msgspec.msgpack.Decoder(t) for t in (*MESSAGE_TYPES, EventMessage)}
 _mp_dec_any = msgspec.msgpack.Decoder(AnyMessage)
-_json_dec = {t: msgspec.json.Decoder(t) for t in MESSAGE_TYPES}
+_json_dec = {t: msgspec.json.Decoder(t) for t in (*MESSAGE_TYPES, EventMessage)}
 _json_dec_any = msgspec.json.Decoder(AnyMessage)
 
 
@@ -117,8 +168,8 @@ def encode_json(msg: Message) -> bytes:
     return _json_enc.encode(msg)
 
 
-def decode(data: bytes, kind: type[Message] | None = None) -> AnyMessage:
-    """Strict msgpack decode; ``kind`` restricts the accepted type."""
+def decode(data: bytes, kind=None) -> AnyMessage:
+    """Strict msgpack decode; ``kind`` (a type or ``EventMessage``) restricts what is accepted."""
     try:
         msg = (_mp_dec[kind] if kind else _mp_dec_any).decode(data)
     except (msgspec.DecodeError, msgspec.ValidationError) as exc:
@@ -126,7 +177,7 @@ def decode(data: bytes, kind: type[Message] | None = None) -> AnyMessage:
     return msg
 
 
-def decode_json(data: bytes, kind: type[Message] | None = None) -> AnyMessage:
+def decode_json(data: bytes, kind=None) -> AnyMessage:
     try:
         msg = (_json_dec[kind] if kind else _json_dec_any).decode(data)
     except (msgspec.DecodeError, msgspec.ValidationError) as exc:
@@ -134,10 +185,10 @@ def decode_json(data: bytes, kind: type[Message] | None = None) -> AnyMessage:
     return msg
 
 
-def json_schema(kind: type[Message]) -> dict:
-    """JSON Schema (draft 2020-12) of one message type, self-contained."""
+def json_schema(kind) -> dict:
+    """JSON Schema (draft 2020-12) of one message type (or of ``EventMessage``), self-contained."""
     return msgspec.json.schema(kind)
 
 
-def schema_name(kind: type[Message]) -> str:
-    return f"shoal.{kind.__name__}"
+def schema_name(kind) -> str:
+    return "shoal.Event" if kind is EventMessage else f"shoal.{kind.__name__}"

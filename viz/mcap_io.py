@@ -73,10 +73,12 @@ class McapRunWriter:
         self._channels[key] = cid
         return cid
 
-    def write(self, topic: str, msg: m.Message) -> None:
+    def write(self, topic: str, msg: m.Message, schema_type=None) -> None:
+        """Write ``msg`` on ``topic``. The channel's schema is ``schema_type`` (the type
+        the key promises; a union for ``netem/events``), by default ``type(msg)``."""
         slot = self._slots.get(topic)
         if slot is None:
-            slot = self._slots[topic] = [self._channel(topic, type(msg)), 0]
+            slot = self._slots[topic] = [self._channel(topic, schema_type or type(msg)), 0]
         slot[1] += 1
         t = msg.t_ns
         self._w.add_message(slot[0], t, m.encode_json(msg), t, slot[1])

@@ -10,44 +10,46 @@ from __future__ import annotations
 from collections import Counter
 
 from shoal import messages as m
-from shoal.bus import Bus
+from shoal.bus import Bus, Inbox
 from shoal.keys import Keys
 from viz.mcap_io import McapRunWriter
 
-KIND_TYPES: dict[str, type[m.Message]] = {
+KIND_TYPES = {
     "nav": m.Nav,
     "tx": m.AcommsTx,
     "rx": m.AcommsRx,
-    "events": m.ChannelEvent,
+    "announce": m.Announce,
+    "stats": m.AgentStats,
+    "events": m.EventMessage,
+    "topology": m.Topology,
 }
 
 
 class RecorderNode:
     def __init__(self, writer: McapRunWriter, bus: Bus, keys: Keys) -> None:
         self.writer, self.keys = writer, keys
-        self._queue: list[tuple[str, bytes]] = []
+        self.inbox = Inbox()
         self.rejected: Counter = Counter()
         self._sub = bus.subscribe(keys.everything, self._on_msg)
 
     def _on_msg(self, key: str, payload: bytes) -> None:
-        self._queue.append((key, payload))
+        self.inbox.put((key, payload))
 
     def tick(self, t_ns: int) -> None:
-        queue, self._queue = self._queue, []
-        for key, payload in queue:
+        for key, payload in self.inbox.drain():
             kind, vid = self.keys.classify(key)
             expected = KIND_TYPES.get(kind)
             try:
                 if expected is None:
                     raise m.DecodeError(f"no message type for key {key}")
                 msg = m.decode(payload, expected)
-                if vid is not None and msg.vehicle_id != vid:
+                if vid is not None and getattr(msg, "vehicle_id", vid) != vid:
                     raise m.DecodeError("payload names another vehicle than its key")
             except m.DecodeError:
                 self.rejected[kind] += 1
                 self.writer.write_raw(key, payload, t_ns)
                 continue
-            self.writer.write(key, msg)
+            self.writer.write(key, msg, expected)
 
     def close(self) -> None:
         self._sub.undeclare()

@@ -29,11 +29,16 @@ def test_layout_opens_with_the_standard_reader(raw, tmp_path):
             *(f"shoal/paper/{v}/nav" for v in ("auv1", "auv2", "auv3")),
             *(f"shoal/paper/{v}/acomms/tx" for v in ("auv1", "auv2", "auv3")),
             *(f"shoal/paper/{v}/acomms/rx" for v in ("auv1", "auv2", "auv3")),
+            *(f"shoal/paper/{v}/announce" for v in ("auv1", "auv2", "auv3")),
             "shoal/paper/netem/events",
+            "shoal/paper/netem/topology",
         }
         assert all(c.message_encoding == "json" for c in summary.channels.values())
         schemas = {s.name: s for s in summary.schemas.values()}
-        assert set(schemas) == {"shoal.Nav", "shoal.AcommsTx", "shoal.AcommsRx", "shoal.ChannelEvent"}
+        assert set(schemas) == {"shoal.Nav", "shoal.AcommsTx", "shoal.AcommsRx", "shoal.Event",
+                                "shoal.Announce", "shoal.Topology"}
+        event_schema = json.loads(schemas["shoal.Event"].data)
+        assert {"ChannelEvent", "Membership"} <= set(event_schema["$defs"])
         assert all(s.encoding == "jsonschema" and json.loads(s.data) for s in schemas.values())
         assert summary.statistics.message_count == res.messages
         attachments = {a.name: a for a in reader.iter_attachments()}
@@ -68,5 +73,8 @@ def test_reader_decodes_every_message_type(raw, tmp_path):
     _, out, res = short_run(raw, tmp_path)
     rec = read_recording(out)
     kinds = {type(msg) for _, msg in rec.messages}
-    assert kinds == {m.Nav, m.AcommsTx, m.AcommsRx, m.ChannelEvent}
+    assert kinds == {m.Nav, m.AcommsTx, m.AcommsRx, m.ChannelEvent, m.Membership, m.Announce,
+                     m.Topology}
+    joined = [e.vehicle_id for _, e in rec.of_type(m.Membership) if e.change == "joined"]
+    assert joined == ["auv1", "auv2", "auv3"]
     assert len(rec.messages) == res.messages

@@ -23,8 +23,9 @@ K = Keys("paper")
 def setup(raw, tmp_path=None):
     scn = sc.from_raw(raw, ["channel.outage.down_fraction=0.0", "channel.latency_s=0.0"])
     bus = MemoryBus()
-    ch = AcousticChannel(scn.channel, {v.id: v.hears for v in scn.vehicle}, scn.seed)
-    netem = NetemNode(ch, bus, K)
+    hears = {v.id: v.hears for v in scn.vehicle}
+    ch = AcousticChannel(scn.channel, hears, scn.seed)
+    netem = NetemNode(ch, bus, K, hears)
     nodes = [VehicleNode(Vehicle(v, scn), bus, K) for v in scn.vehicle]
     writer = rec = None
     if tmp_path is not None:
