@@ -74,6 +74,15 @@ class Vehicle:
         self._next_nav_ns = 0
         self.counters = VehicleCounters()
 
+    def start_at(self, t_ns: int) -> None:
+        """Begin (or join) at step time ``t_ns`` with the initial state; for live agents
+        that start after the fleet's epoch. Nav and broadcasts follow their grids."""
+        if t_ns % self.dt_ns:
+            raise ValueError(f"start time {t_ns} ns is not a multiple of dt ({self.dt_ns} ns)")
+        self.t_ns = t_ns
+        self._next_tx_ns = -(-t_ns // self.broadcast_ns) * self.broadcast_ns
+        self._next_nav_ns = -(-t_ns // self.nav_ns) * self.nav_ns
+
     # -- inputs -------------------------------------------------------------------
     def receive(self, rx: m.AcommsRx) -> None:
         """Take one received frame (strictly decoded; rejects are counted)."""
@@ -171,6 +180,7 @@ class VehicleNode:
         ]
         self._token = bus.declare_token(keys.alive("agent", vehicle.id))
         self._announced = False
+        self.on_used = None       # optional hook (t_ns, rx) for every frame handed to the vehicle
 
     def _on_rx(self, key: str, payload: bytes) -> None:
         try:
@@ -209,6 +219,9 @@ class VehicleNode:
             due = [rx for rx in self._pending if rx.t_ns <= t_ns]
             self._pending = [rx for rx in self._pending if rx.t_ns > t_ns] if len(due) < len(
                 self._pending) else []
+        if due and self.on_used is not None:
+            for rx in due:
+                self.on_used(t_ns, rx)
         out = self.vehicle.step(t_ns, due)
         if out.nav is not None:
             self.bus.publish(self.keys.nav(self.vehicle.id), m.encode(out.nav))

@@ -11,70 +11,32 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 from pathlib import Path
 
+from fleet.common import (
+    EXIT_INPUT,
+    EXIT_OK,
+    InputError,
+    Parser,
+    add_scenario_args,
+    float_arg,
+    load_scenario,
+    seed_arg,
+)
 from shoal import __version__
 from shoal import scenario as sc
 
-EXIT_OK, EXIT_RUNTIME, EXIT_INPUT = 0, 1, 2
-
-
-class InputError(Exception):
-    """Bad user input: reported in one line, exit code 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2 (argparse prints usage too)
-        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def _float_arg(strictly_positive: bool):
-    """argparse type: a finite number > 0 (or >= 0)."""
-    bound = "> 0" if strictly_positive else ">= 0"
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not math.isfinite(value) or value < 0 or (strictly_positive and value == 0):
-            raise argparse.ArgumentTypeError(f"{text!r} must be a finite number {bound}")
-        return value
-
-    return parse
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 0 <= value < 2**63:
-        raise argparse.ArgumentTypeError(f"{text!r} must be in [0, 2^63)")
-    return value
-
-
-def _add_scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-        help="override a scenario value before validation, e.g. --set coordination.law=stamped, "
-        "--set channel.bernoulli.p=0.2, --set vehicle.auv2.gamma0=70 (repeatable)",
-    )
-    p.add_argument("--print-config", action="store_true",
-                   help="print the resolved scenario as JSON and exit")
-
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(
+    parser = Parser(
         prog="shoal",
         description="Coordinated path following for fleets of AUVs over an unreliable acoustic "
         "channel: deterministic simulation, recording to MCAP, and analysis.",
     )
     parser.add_argument("--version", action="version", version=f"shoal {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
 
     p = sub.add_parser(
         "sim", help="run a scenario in one process, deterministically, and record it to MCAP",
@@ -85,13 +47,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", metavar="SCENARIO", help="scenario TOML, e.g. scenarios/paper.toml")
     p.add_argument("--out", "-o", metavar="RUN.mcap",
                    help="recording to write (default: runs/<scenario name>.mcap)")
-    p.add_argument("--duration-s", type=_float_arg(strictly_positive=True), metavar="S",
+    p.add_argument("--duration-s", type=float_arg(strictly_positive=True), metavar="S",
                    help="simulated seconds (overrides clock.duration_s)")
-    p.add_argument("--seed", type=_seed, metavar="N", help="random seed (overrides seed)")
+    p.add_argument("--seed", type=seed_arg, metavar="N", help="random seed (overrides seed)")
     p.add_argument("--no-record", action="store_true", help="run without writing a recording")
     p.add_argument("--quiet", "-q", action="store_true", help="no progress line")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
-    _add_scenario_args(p)
+    add_scenario_args(p)
 
     a = sub.add_parser(
         "analyze", help="metrics and the paper's figures from a recording",
@@ -102,32 +64,20 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("recording", metavar="RUN.mcap")
     a.add_argument("--json", action="store_true", help="print the full report as JSON")
     a.add_argument("--plots", metavar="DIR", help="write fig1/fig2/fig3 PNGs into DIR")
-    a.add_argument("--after-s", type=_float_arg(strictly_positive=False), default=300.0, metavar="S",
+    a.add_argument("--after-s", type=float_arg(strictly_positive=False), default=300.0, metavar="S",
                    help="path errors are reported as maxima over t >= S (default 300)")
+
+    from fleet import live
+
+    live.register(sub)
     return parser
-
-
-def _load_scenario(args) -> tuple[sc.Scenario, str]:
-    path = Path(args.scenario)
-    if not path.is_file():
-        raise InputError(f"scenario file {str(path)!r} not found")
-    overrides = list(args.overrides)
-    if getattr(args, "duration_s", None) is not None:
-        overrides.append(f"clock.duration_s={args.duration_s!r}")
-    if getattr(args, "seed", None) is not None:
-        overrides.append(f"seed={args.seed}")
-    try:
-        scn = sc.load(path, overrides)
-    except sc.ScenarioError as exc:
-        raise InputError(f"{path}: {exc}") from None
-    return scn, path.read_text(encoding="utf-8")
 
 
 def cmd_sim(args) -> int:
     from fleet.progress import ProgressBar
     from fleet.runner import run
 
-    scn, text = _load_scenario(args)
+    scn, text = load_scenario(args)
     if args.print_config:
         print(json.dumps(sc.to_builtins(scn), indent=2, sort_keys=True))
         return EXIT_OK
@@ -222,7 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM ends a run like Ctrl-C: the runner's finally closes the recording.
     signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        return {"sim": cmd_sim, "analyze": cmd_analyze}[args.command](args)
+        func = {"sim": cmd_sim, "analyze": cmd_analyze}.get(args.command) or args.func
+        return func(args)
     except InputError as exc:
         print(f"shoal {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

@@ -122,8 +122,14 @@ class NetemNode:
         self.bus.publish(self.keys.topology, m.encode(msg))
         self._next_topology_ns = t_ns + self._topology_period_ns
 
-    def tick(self, t_ns: int) -> None:
-        """Apply control input, submit queued transmissions, publish what is due by ``t_ns``."""
+    def tick(self, t_ns: int, release_ns: int | None = None) -> None:
+        """Apply control input, submit queued transmissions, publish what arrives by
+        ``release_ns`` (default ``t_ns``).
+
+        A live netem releases deliveries a little ahead of their arrival time: each
+        carries its arrival time and the receiving node holds it until then, so the
+        transport's latency and jitter do not shift when a vehicle uses a frame.
+        """
         publish, events_key = self.bus.publish, self.keys.events
         changed = False
         for item in self.control.drain():
@@ -153,7 +159,7 @@ class NetemNode:
                 continue
             for ev in self.channel.submit(vid, frame.seq, tx.t_ns, tx.frame, positions):
                 publish(events_key, m.encode(ev))
-        for rx, ev in self.channel.due(t_ns):
+        for rx, ev in self.channel.due(t_ns if release_ns is None else release_ns):
             publish(self.keys.rx(rx.vehicle_id), m.encode(rx))
             publish(events_key, m.encode(ev))
 

@@ -65,6 +65,10 @@ class Bus(Protocol):
         self, keyexpr: str, callback: LivelinessCallback
     ) -> Subscription: ...
 
+    def serve(self, key: str, reply: Callable[[], bytes | None]) -> Subscription: ...
+
+    def query(self, key: str, timeout_s: float = 1.0) -> list[bytes]: ...
+
     def close(self) -> None: ...
 
 
@@ -75,7 +79,7 @@ class _MemorySub:
         self._bus, self._entry = bus, entry
 
     def undeclare(self) -> None:
-        for table in (self._bus._subs, self._bus._live_subs):
+        for table in (self._bus._subs, self._bus._live_subs, self._bus._queryables):
             if self._entry in table:
                 table.remove(self._entry)
         self._bus._route_cache.clear()
@@ -99,6 +103,7 @@ class MemoryBus:
         self._live_subs: list[list] = []
         self._tokens: dict[str, int] = {}
         self._route_cache: dict[str, list[Callback]] = {}
+        self._queryables: list[list] = []
         self.published = 0
 
     def publish(self, key: str, payload: bytes) -> None:
@@ -145,7 +150,17 @@ class MemoryBus:
             if keyexpr_matches(pattern, key):
                 cb(key, alive)
 
+    def serve(self, key: str, reply: Callable[[], bytes | None]) -> _MemorySub:
+        entry = [key, reply]
+        self._queryables.append(entry)
+        return _MemorySub(self, entry)
+
+    def query(self, key: str, timeout_s: float = 1.0) -> list[bytes]:
+        out = [reply() for k, reply in self._queryables if keyexpr_matches(key, k)]
+        return [b for b in out if b is not None]
+
     def close(self) -> None:
+        self._queryables.clear()
         self._subs.clear()
         self._live_subs.clear()
         self._route_cache.clear()

@@ -123,25 +123,28 @@ class ClockInfo(Message, tag="clock/1"):
     rtf: Annotated[float, msgspec.Meta(gt=0, le=1e6)]
 
 
-class AgentStats(Message, tag="agent_stats/1"):
-    """An agent's health, every second of wall time and once at exit."""
+class Stats(Message, tag="stats/1"):
+    """A live process's health, every second of wall time and once at exit.
+
+    Agents publish on ``shoal/<fleet>/<vid>/stats``, netem on ``shoal/<fleet>/netem/stats``.
+    """
 
     t_ns: NonNegInt
-    vehicle_id: VehicleId
-    steps: NonNegInt
-    late_steps: NonNegInt
-    max_lag_ms: Finite
-    frames_used: NonNegInt
-    rejected: dict[str, NonNegInt]
-    lateness_ns: list[int]           # per frame used since the last report: step time - arrival
+    role: Literal["agent", "netem", "recorder"]
+    id: str
+    counters: dict[str, NonNegInt]   # steps, late_steps, frames_used, ... (cumulative)
+    rejected: dict[str, NonNegInt]   # malformed input by kind (cumulative)
+    max_lag_ms: Finite = 0.0         # worst lateness of a step against its wall deadline
+    lateness_ns: list[int] = []      # agents: per frame used since the last report,
+    #                                  the step time that used it minus its arrival time
     final: bool = False
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
-    Nav, AcommsTx, AcommsRx, ChannelEvent, Membership, Announce, Topology, ClockInfo, AgentStats,
+    Nav, AcommsTx, AcommsRx, ChannelEvent, Membership, Announce, Topology, ClockInfo, Stats,
 )
 AnyMessage = (
-    Nav | AcommsTx | AcommsRx | ChannelEvent | Membership | Announce | Topology | ClockInfo | AgentStats
+    Nav | AcommsTx | AcommsRx | ChannelEvent | Membership | Announce | Topology | ClockInfo | Stats
 )
 EventMessage = ChannelEvent | Membership
 

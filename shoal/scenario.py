@@ -324,7 +324,13 @@ def parse_toml(text: str, source: str = "<scenario>") -> dict[str, Any]:
         raise ScenarioError("", f"{source}: not valid TOML: {exc}") from None
 
 
-def from_raw(raw: dict[str, Any], overrides: list[str] = ()) -> Scenario:
+def from_raw(raw: dict[str, Any], overrides: list[str] = (), *,
+             external_neighbours: tuple[str, ...] = ()) -> Scenario:
+    """Validate a raw table (after ``overrides``).
+
+    ``external_neighbours``: ids of vehicles whose ``hears`` may name vehicles that
+    are not in the file (a vehicle joining a running fleet may hear other joiners).
+    """
     raw = copy.deepcopy(raw)
     for assignment in overrides:
         apply_override(raw, assignment)
@@ -333,7 +339,7 @@ def from_raw(raw: dict[str, Any], overrides: list[str] = ()) -> Scenario:
     except msgspec.ValidationError as exc:
         raise _translate(exc) from None
     _check_finite(scn, "")
-    _validate(scn)
+    _validate(scn, set(external_neighbours))
     return scn
 
 
@@ -346,7 +352,7 @@ def to_builtins(scn: Scenario) -> dict[str, Any]:
     return msgspec.to_builtins(scn)
 
 
-def _validate(scn: Scenario) -> None:
+def _validate(scn: Scenario, external: set[str] = frozenset()) -> None:
     ids = [v.id for v in scn.vehicle]
     seen: set[str] = set()
     for i, v in enumerate(scn.vehicle):
@@ -364,7 +370,7 @@ def _validate(scn: Scenario) -> None:
         for h in v.hears:
             if h == v.id:
                 raise ScenarioError(f"{key}.hears", "a vehicle cannot hear itself")
-            if h not in ids:
+            if h not in ids and v.id not in external:
                 raise ScenarioError(f"{key}.hears", f"unknown vehicle id {h!r}")
         if len(set(v.hears)) != len(v.hears):
             raise ScenarioError(f"{key}.hears", "lists a neighbour twice")

@@ -89,6 +89,13 @@ class McapRunWriter:
         self._seq[cid] += 1
         self._w.add_message(cid, t_ns, bytes(payload), t_ns, self._seq[cid])
 
+    def flush(self) -> None:
+        """Finish the chunk in progress and push everything to the file."""
+        if not self._closed:
+            self._w.flush()
+            if hasattr(self._fh, "flush"):
+                self._fh.flush()
+
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         self._w.add_metadata(name, {k: str(v) for k, v in sorted(data.items())})
 

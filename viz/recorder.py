@@ -19,7 +19,8 @@ KIND_TYPES = {
     "tx": m.AcommsTx,
     "rx": m.AcommsRx,
     "announce": m.Announce,
-    "stats": m.AgentStats,
+    "stats": m.Stats,
+    "netem_stats": m.Stats,
     "events": m.EventMessage,
     "topology": m.Topology,
 }
@@ -30,6 +31,7 @@ class RecorderNode:
         self.writer, self.keys = writer, keys
         self.inbox = Inbox()
         self.rejected: Counter = Counter()
+        self.last_t_ns = 0        # latest message time seen: the log time of raw rejects
         self._sub = bus.subscribe(keys.everything, self._on_msg)
 
     def _on_msg(self, key: str, payload: bytes) -> None:
@@ -43,12 +45,15 @@ class RecorderNode:
                 if expected is None:
                     raise m.DecodeError(f"no message type for key {key}")
                 msg = m.decode(payload, expected)
-                if vid is not None and getattr(msg, "vehicle_id", vid) != vid:
+                if vid is not None and getattr(msg, "vehicle_id", getattr(msg, "id", vid)) != vid:
                     raise m.DecodeError("payload names another vehicle than its key")
             except m.DecodeError:
                 self.rejected[kind] += 1
                 self.writer.write_raw(key, payload, t_ns)
                 continue
+            t = msg.t_ns
+            if t > self.last_t_ns:
+                self.last_t_ns = t
             self.writer.write(key, msg, expected)
 
     def close(self) -> None:

@@ -1,0 +1,249 @@
+"""The live commands: ``shoal netem``, ``shoal agent``, ``shoal record``.
+
+Each is one OS process on Zenoh (flags as in zenoh-python's examples:
+``--connect/-e``, ``--listen/-l``, ``--mode/-m``, ``--config/-c``). SIGINT and
+SIGTERM stop it cleanly: the loop ends, the MCAP file is finished, the Zenoh
+session is closed (its threads would otherwise keep the process alive).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import re
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from fleet.common import EXIT_OK, InputError, add_scenario_args, float_arg, load_scenario
+from shoal import scenario as sc
+from shoal.clock import s_to_ns
+from shoal.keys import Keys
+
+NETEM_PORT = 7447
+DEFAULT_NETEM = f"tcp/127.0.0.1:{NETEM_PORT}"
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def add_zenoh_args(p: argparse.ArgumentParser, *, listen: list[str], connect: list[str]) -> None:
+    g = p.add_argument_group("zenoh (as in zenoh-python's examples)")
+    g.add_argument("--mode", "-m", default="peer", choices=("peer", "client"),
+                   help="session mode (default peer)")
+    g.add_argument("--connect", "-e", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to connect to (repeatable; default {', '.join(connect) or 'none'})")
+    g.add_argument("--listen", "-l", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to listen on (repeatable; default {', '.join(listen)})")
+    g.add_argument("--config", "-c", metavar="FILE", help="a zenoh JSON5 config file to start from")
+    p.set_defaults(_listen_default=listen, _connect_default=connect)
+
+
+def zenoh_settings(args):
+    from shoal.zbus import ZenohSettings
+
+    return ZenohSettings(mode=args.mode, connect=args.connect or list(args._connect_default),
+                         listen=args.listen or list(args._listen_default), config_file=args.config)
+
+
+@contextlib.contextmanager
+def live_session(args):
+    """Open the bus, turn SIGINT/SIGTERM into a stop event, close everything on exit."""
+    from shoal.zbus import BusConfigError, ZenohBus
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        bus = ZenohBus(zenoh_settings(args))
+    except BusConfigError as exc:
+        raise InputError(str(exc)) from None
+    try:
+        yield bus, stop
+    finally:
+        bus.close()
+
+
+def register(sub) -> None:
+    n = sub.add_parser(
+        "netem", help="the acoustic medium between live vehicles, and the fleet clock",
+        description="Relay every vehicle's frames through the scenario's channel (delay, outages, "
+        "loss) and publish each fate; own the fleet clock (t_sim = (wall - epoch) x rtf). A "
+        "restarted netem joins the clock the fleet is already running.",
+    )
+    n.add_argument("--scenario", "-s", required=True, metavar="SCENARIO")
+    n.add_argument("--rtf", type=float_arg(strictly_positive=True), default=1.0, metavar="X",
+                   help="real-time factor: simulated seconds per wall second (default 1)")
+    n.add_argument("--ready-timeout-s", type=float_arg(strictly_positive=False), default=30.0,
+                   metavar="S", help="wait this long for the scenario's vehicles before starting "
+                   "the clock (default 30)")
+    n.add_argument("--lookahead-ms", type=float_arg(strictly_positive=False), default=20.0, metavar="MS",
+                   help="release deliveries this much wall time before their arrival time; receivers "
+                   "hold them until then, which absorbs transport jitter (default 20)")
+    add_scenario_args(n)
+    add_zenoh_args(n, listen=[DEFAULT_NETEM], connect=[])
+    n.set_defaults(func=cmd_netem)
+
+    a = sub.add_parser(
+        "agent", help="one vehicle as its own process; or add a new vehicle to a running fleet",
+        description="Run vehicle ID of SCENARIO, paced by the fleet clock served by netem. To add a "
+        "vehicle that is not in the scenario, give it on the command line: --path, --start and "
+        "--hears at least, e.g. `shoal agent -s scenarios/paper.toml --id auv4 --path helix "
+        "--path-offset 0,0,5 --start 5,-25,10 --gamma0 60 --hears auv3 --heard-by auv3`.",
+    )
+    a.add_argument("--scenario", "-s", required=True, metavar="SCENARIO")
+    a.add_argument("--id", required=True, help="vehicle id (1-8 of A-Za-z0-9_-)")
+    a.add_argument("--model", help="model preset of a new vehicle (default remus100)")
+    a.add_argument("--path", help="path template of a new vehicle (a [paths] name of the scenario)")
+    a.add_argument("--path-offset", type=_vec3, metavar="X,Y,Z", help="translation of the path [m]")
+    a.add_argument("--start", type=_vec3, metavar="X,Y,Z", help="start position, NED [m]")
+    a.add_argument("--gamma0", type=float, help="initial coordination state")
+    a.add_argument("--hears", type=_ids, metavar="ID,ID", help="ids this vehicle receives from")
+    a.add_argument("--heard-by", type=_ids, default=[], metavar="ID,ID",
+                   help="ids that should receive this vehicle (netem routes them; they accept it)")
+    a.add_argument("--duration-s", type=float_arg(strictly_positive=True), metavar="S",
+                   help="stop at this simulated time (default clock.duration_s)")
+    add_scenario_args(a)
+    add_zenoh_args(a, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM])
+    a.set_defaults(func=cmd_agent)
+
+    r = sub.add_parser(
+        "record", help="record every message of a live fleet to MCAP",
+        description="Subscribe to shoal/<fleet>/** and write the same MCAP layout as `shoal sim` "
+        "(so `shoal analyze` reads both). The file is flushed at least every second of wall time; "
+        "SIGINT/SIGTERM finish it.",
+    )
+    r.add_argument("--scenario", "-s", required=True, metavar="SCENARIO")
+    r.add_argument("--out", "-o", required=True, metavar="RUN.mcap")
+    r.add_argument("--flush-every-s", type=float_arg(strictly_positive=True), default=1.0, metavar="S")
+    add_scenario_args(r)
+    add_zenoh_args(r, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM])
+    r.set_defaults(func=cmd_record)
+
+
+def _vec3(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        vals = ()
+    if len(vals) != 3 or not all(map(lambda v: abs(v) < 1e12, vals)):
+        raise argparse.ArgumentTypeError(f"{text!r} is not three numbers X,Y,Z")
+    return vals  # type: ignore[return-value]
+
+
+def _ids(text: str) -> list[str]:
+    ids = [t.strip() for t in text.split(",") if t.strip()]
+    for i in ids:
+        if not re.fullmatch(r"[A-Za-z0-9_-]{1,8}", i):
+            raise argparse.ArgumentTypeError(f"{i!r} is not a vehicle id (1-8 of A-Za-z0-9_-)")
+    return ids
+
+
+def _print_config(scn) -> int:
+    import json
+
+    print(json.dumps(sc.to_builtins(scn), indent=2, sort_keys=True))
+    return EXIT_OK
+
+
+def cmd_netem(args) -> int:
+    from netem.live import LiveNetem
+
+    scn, _ = load_scenario(args)
+    if args.print_config:
+        return _print_config(scn)
+    with live_session(args) as (bus, stop):
+        netem = LiveNetem(scn, bus, Keys(scn.fleet.name), rtf=args.rtf, log=log,
+                          ready_timeout_s=args.ready_timeout_s, lookahead_s=args.lookahead_ms * 1e-3)
+        log(f"netem: fleet {scn.fleet.name}, listening on {', '.join(zenoh_settings(args).listen)}")
+        try:
+            netem.run(stop)
+        finally:
+            netem.close()
+        log(f"netem: stopped; {netem.channel.stats.frames} frames, "
+            f"{netem.channel.stats.delivered} delivered, dropped {dict(netem.channel.stats.dropped)}")
+    return EXIT_OK
+
+
+def agent_scenario(args) -> tuple[sc.Scenario, sc.VehicleCfg]:
+    """The scenario with the agent's vehicle: from the file, or added from the flags."""
+    raw = sc.load_raw(args.scenario) if Path(args.scenario).is_file() else None
+    if raw is None:
+        raise InputError(f"scenario file {args.scenario!r} not found")
+    given = {"model": args.model, "path": args.path, "path_offset_m": args.path_offset,
+             "start_position_m": args.start, "gamma0": args.gamma0, "hears": args.hears}
+    given = {k: list(v) if isinstance(v, tuple) else v for k, v in given.items() if v is not None}
+    vehicles = raw.setdefault("vehicle", [])
+    existing = [v for v in vehicles if isinstance(v, dict) and v.get("id") == args.id]
+    external: tuple[str, ...] = ()
+    if existing:
+        existing[0].update(given)
+    else:
+        missing = [f"--{k}" for k in ("path", "start", "hears")
+                   if {"path": "path", "start": "start_position_m", "hears": "hears"}[k] not in given]
+        if missing:
+            known = ", ".join(v.get("id", "?") for v in vehicles if isinstance(v, dict))
+            raise InputError(f"vehicle {args.id!r} is not in {args.scenario} ({known}); to add it, "
+                             f"give {' '.join(missing)}")
+        vehicles.append({"id": args.id, **given})
+        external = (args.id,)
+    try:
+        scn = sc.from_raw(raw, list(args.overrides), external_neighbours=external)
+    except sc.ScenarioError as exc:
+        raise InputError(f"{args.scenario}: {exc}") from None
+    cfg = next(v for v in scn.vehicle if v.id == args.id)
+    return scn, cfg
+
+
+def cmd_agent(args) -> int:
+    from agents.live import LiveAgent
+    from agents.vehicle import Vehicle
+
+    scn, cfg = agent_scenario(args)
+    if args.print_config:
+        return _print_config(scn)
+    duration = args.duration_s if args.duration_s is not None else scn.clock.duration_s
+    with live_session(args) as (bus, stop):
+        agent = LiveAgent(Vehicle(cfg, scn), bus, Keys(scn.fleet.name), duration_ns=s_to_ns(duration),
+                          heard_by=args.heard_by, log=log)
+        try:
+            res = agent.run(stop)
+        finally:
+            agent.close()
+        log(f"{cfg.id}: {res.stopped_by or 'stopped'} after {res.steps} steps, {res.late_steps} late "
+            f"(worst lag {res.max_lag_s * 1e3:.1f} ms)")
+    return EXIT_OK
+
+
+def cmd_record(args) -> int:
+    from fleet.runner import git_revision
+    from shoal import __version__
+    from viz.live import LiveRecorder
+    from viz.mcap_io import McapRunWriter
+
+    scn, text = load_scenario(args)
+    if args.print_config:
+        return _print_config(scn)
+    out = Path(args.out)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(out, "wb")  # noqa: SIM115 - closed by the writer
+    except OSError as exc:
+        raise InputError(f"cannot write {str(out)!r}: {exc.strerror}") from None
+    with live_session(args) as (bus, stop):
+        writer = McapRunWriter(fh, scenario_toml=text, scenario_resolved=sc.to_builtins(scn), metadata={
+            "version": __version__, "git_revision": git_revision(), "seed": scn.seed,
+            "fleet": scn.fleet.name, "law": scn.coordination.law, "tool": "shoal record"})
+        rec = LiveRecorder(writer, bus, Keys(scn.fleet.name), flush_every_s=args.flush_every_s)
+        log(f"record: fleet {scn.fleet.name} -> {out}")
+        try:
+            rec.run(stop)
+        finally:
+            rec.close()
+            fh.close()
+        log(f"record: finished {out} ({writer.messages} messages)")
+    return EXIT_OK

@@ -1,0 +1,165 @@
+"""``ZenohBus``: the ``Bus`` protocol over Eclipse Zenoh (peer mode, explicit endpoints).
+
+Defaults that matter here (measured, NOTES.md): ``zenoh.Config()`` listens on
+``tcp/[::]:0`` and scouts by multicast, so both are always overridden: multicast
+scouting off, every endpoint explicit (``tcp/127.0.0.1:<port>`` on a developer
+machine and in tests). The lease is 1 s, so a frozen process is declared lost
+within about a second. Each callback subscriber runs on a non-daemon Zenoh thread:
+``close()`` (or ``with``) must be called, or Ctrl-C leaves the process alive.
+
+Payload callbacks get ``(key, bytes)``; liveliness callbacks ``(key, alive)``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from shoal.bus import Callback, LivelinessCallback
+
+DEFAULT_LEASE_MS = 1000
+
+
+class BusConfigError(ValueError):
+    """Bad Zenoh settings (endpoint syntax, config file): user input, exit code 2."""
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """The zenoh-python examples' flags: --mode, --connect, --listen, --config."""
+
+    mode: str = "peer"
+    connect: list[str] = field(default_factory=list)
+    listen: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    config_file: str | None = None
+    lease_ms: int = DEFAULT_LEASE_MS
+
+    def to_config(self):
+        import zenoh
+
+        for ep in [*self.connect, *self.listen]:
+            proto, sep, addr = ep.partition("/")
+            if not sep or proto not in ("tcp", "udp", "tls", "quic", "unixsock-stream", "ws") or not addr:
+                raise BusConfigError(f"endpoint {ep!r} is not of the form tcp/<host>:<port>")
+        if self.mode not in ("peer", "client", "router"):
+            raise BusConfigError(f"mode {self.mode!r} must be peer, client or router")
+        if self.config_file:
+            try:
+                conf = zenoh.Config.from_json5(Path(self.config_file).read_text())
+            except OSError as exc:
+                raise BusConfigError(f"cannot read zenoh config {self.config_file!r}: {exc}") from None
+            except Exception as exc:  # zenoh reports parse errors as its own exception type
+                raise BusConfigError(f"zenoh config {self.config_file!r}: {exc}") from None
+        else:
+            conf = zenoh.Config()
+        try:
+            conf.insert_json5("mode", json.dumps(self.mode))
+            conf.insert_json5("scouting/multicast/enabled", "false")
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+            conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
+        except Exception as exc:
+            raise BusConfigError(f"zenoh settings rejected: {exc}") from None
+        return conf
+
+
+class _Handle:
+    def __init__(self, undeclare: Callable[[], None]) -> None:
+        self._undeclare = undeclare
+        self._done = False
+
+    def undeclare(self) -> None:
+        if not self._done:
+            self._done = True
+            with contextlib.suppress(Exception):  # the session may already be closed
+                self._undeclare()
+
+
+class ZenohBus:
+    def __init__(self, settings: ZenohSettings) -> None:
+        import zenoh
+
+        self._zenoh = zenoh
+        try:
+            self.session = zenoh.open(settings.to_config())
+        except BusConfigError:
+            raise
+        except Exception as exc:
+            raise BusConfigError(f"cannot open a zenoh session: {exc}") from None
+        self._publishers: dict[str, object] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+        self.callback_errors = 0
+
+    def __enter__(self) -> ZenohBus:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def publish(self, key: str, payload: bytes) -> None:
+        pub = self._publishers.get(key)
+        if pub is None:
+            with self._lock:
+                pub = self._publishers.get(key)
+                if pub is None:
+                    pub = self._publishers[key] = self.session.declare_publisher(key)
+        pub.put(payload)
+
+    def subscribe(self, keyexpr: str, callback: Callback) -> _Handle:
+        def on_sample(sample) -> None:
+            try:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+            except Exception:  # a callback must never kill Zenoh's thread
+                self.callback_errors += 1
+
+        sub = self.session.declare_subscriber(keyexpr, on_sample)
+        return _Handle(sub.undeclare)
+
+    def declare_token(self, key: str) -> _Handle:
+        token = self.session.liveliness().declare_token(key)
+        return _Handle(token.undeclare)
+
+    def subscribe_liveliness(self, keyexpr: str, callback: LivelinessCallback) -> _Handle:
+        put = self._zenoh.SampleKind.PUT
+
+        def on_sample(sample) -> None:
+            try:
+                callback(str(sample.key_expr), sample.kind == put)
+            except Exception:
+                self.callback_errors += 1
+
+        sub = self.session.liveliness().declare_subscriber(keyexpr, on_sample, history=True)
+        return _Handle(sub.undeclare)
+
+    def serve(self, key: str, reply: Callable[[], bytes | None]) -> _Handle:
+        """A queryable on ``key`` answering ``reply()`` (no answer when it returns None)."""
+
+        def on_query(query) -> None:
+            try:
+                data = reply()
+                if data is not None:
+                    query.reply(key, data)
+            except Exception:
+                self.callback_errors += 1
+
+        q = self.session.declare_queryable(key, on_query)
+        return _Handle(q.undeclare)
+
+    def query(self, key: str, timeout_s: float = 1.0) -> list[bytes]:
+        out = []
+        for reply in self.session.get(key, timeout=timeout_s):
+            if reply.ok is not None:
+                out.append(reply.ok.payload.to_bytes())
+        return out
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(Exception):
+            self.session.close()

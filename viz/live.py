@@ -1,0 +1,49 @@
+"""The recorder as a live process: every message of a fleet, into MCAP, crash-tolerant.
+
+Subscribes to ``shoal/<fleet>/**`` and writes as messages come. It finishes the
+chunk in progress and flushes the file at least every ``flush_every_s`` of wall time
+(64 KiB zstd chunks), so a SIGKILL loses at most about that much; SIGINT/SIGTERM
+finish the file (summary, indexes) before exit. ``shoal analyze`` reads a killed
+file as far as it goes.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from shoal.keys import Keys
+from viz.mcap_io import McapRunWriter
+from viz.recorder import RecorderNode
+
+
+class LiveRecorder:
+    def __init__(self, writer: McapRunWriter, bus, keys: Keys, *, flush_every_s: float = 1.0) -> None:
+        self.writer, self.flush_every_s = writer, flush_every_s
+        self.wake = threading.Event()
+        self.node = RecorderNode(writer, bus, keys)
+        self.node.inbox.wake = self.wake
+        self._token = bus.declare_token(keys.alive("recorder", "recorder"))
+        self.flushes = 0
+
+    def run(self, stop: threading.Event) -> None:
+        next_flush = time.monotonic() + self.flush_every_s
+        while not stop.is_set():
+            self.wake.wait(min(0.1, self.flush_every_s))
+            self.wake.clear()
+            self.node.tick(self.node.last_t_ns)
+            if time.monotonic() >= next_flush:
+                self.writer.flush()
+                self.flushes += 1
+                next_flush = time.monotonic() + self.flush_every_s
+        self.node.tick(self.node.last_t_ns)
+
+    def close(self) -> None:
+        self._token.undeclare()
+        self.node.close()
+        self.node.tick(self.node.last_t_ns)
+        self.writer.add_metadata("shoal.recorder", {
+            **{f"rejected.{k}": v for k, v in sorted(self.node.rejected.items())},
+            "messages": self.writer.messages,
+        })
+        self.writer.close()
