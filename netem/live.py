@@ -10,7 +10,8 @@ callbacks set), then ``NetemNode.tick(now)``: frames are submitted as soon as th
 arrive and released on ``acomms/rx`` ``lookahead_s`` of wall time before their
 arrival time; the receiving agent holds each until its arrival time, so Zenoh's
 latency and the VM's scheduling jitter (tens of ms, NOTES.md) do not move the
-simulation time at which a vehicle uses a frame. Every second of wall time, ``Stats`` (frames, fates, rejected input).
+simulation time at which a vehicle uses a frame. Every second of wall time,
+``Stats`` (frames, fates, rejected input).
 """
 
 from __future__ import annotations
