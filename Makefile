@@ -14,10 +14,11 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-# The paper's three-AUV example, in process, then its metrics and figures.
+# The paper's three-AUV example as a live fleet (one OS process per vehicle, netem
+# and the recorder, over Zenoh on loopback) at 50x real time, then its figures.
 demo: $(STAMP)
-	$(VENV)/bin/shoal sim scenarios/paper.toml --out runs/paper.mcap
-	$(VENV)/bin/shoal analyze runs/paper.mcap --plots runs/paper-plots
+	$(VENV)/bin/shoal up scenarios/paper.toml --rtf 50 --out runs/paper-live.mcap
+	$(VENV)/bin/shoal analyze runs/paper-live.mcap --plots runs/paper-plots --quiet
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

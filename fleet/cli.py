@@ -63,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     a.add_argument("recording", metavar="RUN.mcap")
     a.add_argument("--json", action="store_true", help="print the full report as JSON")
+    a.add_argument("--quiet", "-q", action="store_true", help="print no report (with --plots: just the files)")
     a.add_argument("--plots", metavar="DIR", help="write fig1/fig2/fig3 PNGs into DIR")
     a.add_argument("--after-s", type=float_arg(strictly_positive=False), default=300.0, metavar="S",
                    help="path errors are reported as maxima over t >= S (default 300)")
@@ -149,13 +150,14 @@ def cmd_analyze(args) -> int:
         raise InputError(f"{path}: {exc}") from None
     if args.json:
         print(json.dumps(an.report, indent=2))
-    else:
+    elif not args.quiet:
         print(format_report(an.report))
     if args.plots:
         from viz.plots import write_figures
 
         files = write_figures(an, args.plots)
-        print("\nfigures: " + ", ".join(str(f) for f in files), file=sys.stderr if args.json else sys.stdout)
+        print(("" if args.quiet else "\n") + "figures: " + ", ".join(str(f) for f in files),
+              file=sys.stderr if args.json else sys.stdout)
     return EXIT_OK
 
 

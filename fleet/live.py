@@ -17,7 +17,7 @@ import threading
 import time
 from pathlib import Path
 
-from fleet.common import EXIT_OK, InputError, add_scenario_args, float_arg, load_scenario
+from fleet.common import EXIT_OK, InputError, add_scenario_args, float_arg, load_scenario, seed_arg
 from shoal import scenario as sc
 from shoal.clock import s_to_ns
 from shoal.keys import Keys
@@ -83,6 +83,8 @@ def register(sub) -> None:
     n.add_argument("--lookahead-ms", type=float_arg(strictly_positive=False), default=20.0, metavar="MS",
                    help="release deliveries this much wall time before their arrival time; receivers "
                    "hold them until then, which absorbs transport jitter (default 20)")
+    n.add_argument("--wait-for", action="append", default=[], choices=("recorder",),
+                   help="also wait for this process before starting the clock")
     add_scenario_args(n)
     add_zenoh_args(n, listen=[DEFAULT_NETEM], connect=[])
     n.set_defaults(func=cmd_netem)
@@ -110,6 +112,23 @@ def register(sub) -> None:
     add_zenoh_args(a, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM])
     a.set_defaults(func=cmd_agent)
 
+    u = sub.add_parser(
+        "up", help="the live fleet on this machine: netem, recorder and every vehicle as processes",
+        description="Start netem, the recorder and one agent per vehicle of SCENARIO as OS processes on "
+        "loopback (free ports, multicast off), show a status line, stop everything at the end or on "
+        "Ctrl-C, then print the `shoal analyze` summary of the recording.",
+    )
+    u.add_argument("scenario", metavar="SCENARIO")
+    u.add_argument("--rtf", type=float_arg(strictly_positive=True), default=20.0, metavar="X",
+                   help="real-time factor (default 20: the paper's 1000 s in 50 s)")
+    u.add_argument("--duration-s", type=float_arg(strictly_positive=True), metavar="S",
+                   help="simulated seconds (overrides clock.duration_s)")
+    u.add_argument("--seed", type=seed_arg, metavar="N", help="random seed (overrides seed)")
+    u.add_argument("--out", "-o", metavar="RUN.mcap", help="recording (default runs/<name>-live.mcap)")
+    u.add_argument("--no-analyze", action="store_true", help="do not print the analysis at the end")
+    add_scenario_args(u)
+    u.set_defaults(func=_cmd_up)
+
     r = sub.add_parser(
         "record", help="record every message of a live fleet to MCAP",
         description="Subscribe to shoal/<fleet>/** and write the same MCAP layout as `shoal sim` "
@@ -122,6 +141,14 @@ def register(sub) -> None:
     add_scenario_args(r)
     add_zenoh_args(r, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM])
     r.set_defaults(func=cmd_record)
+
+
+def _cmd_up(args) -> int:
+    from fleet.launcher import cmd_up
+
+    if args.print_config:
+        return _print_config(load_scenario(args)[0])
+    return cmd_up(args)
 
 
 def _vec3(text: str) -> tuple[float, float, float]:
@@ -158,7 +185,8 @@ def cmd_netem(args) -> int:
         return _print_config(scn)
     with live_session(args) as (bus, stop):
         netem = LiveNetem(scn, bus, Keys(scn.fleet.name), rtf=args.rtf, log=log,
-                          ready_timeout_s=args.ready_timeout_s, lookahead_s=args.lookahead_ms * 1e-3)
+                          ready_timeout_s=args.ready_timeout_s, lookahead_s=args.lookahead_ms * 1e-3,
+                          wait_for=tuple(args.wait_for))
         log(f"netem: fleet {scn.fleet.name}, listening on {', '.join(zenoh_settings(args).listen)}")
         try:
             netem.run(stop)

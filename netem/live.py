@@ -34,10 +34,11 @@ MAX_SLEEP_S = 0.05
 class LiveNetem:
     def __init__(self, scn: sc.Scenario, bus, keys: Keys, *, rtf: float, log: Log = print,
                  ready_timeout_s: float = 30.0, start_delay_s: float = 0.5,
-                 lookahead_s: float = 0.02) -> None:
+                 lookahead_s: float = 0.02, wait_for: tuple[str, ...] = ()) -> None:
         self.scn, self.bus, self.keys, self.log = scn, bus, keys, log
         self.rtf, self.ready_timeout_s, self.start_delay_s = rtf, ready_timeout_s, start_delay_s
         self.lookahead_s = lookahead_s
+        self.wait_for_roles = set(wait_for)      # e.g. {"recorder"}: wait for it too
         self.wake = threading.Event()
         hears = {v.id: list(v.hears) for v in scn.vehicle}
         self.channel = AcousticChannel(scn.channel, hears, scn.seed)
@@ -53,26 +54,38 @@ class LiveNetem:
         if parsed and parsed[0] == "agent":
             (self._alive.add if alive else self._alive.discard)(parsed[1])
             self._alive_changed.set()
+        elif parsed:
+            (self._alive.add if alive else self._alive.discard)(f"{parsed[0]}:{parsed[1]}")
+            self._alive_changed.set()
 
     def _start_clock(self, stop: threading.Event) -> PacedClock | None:
-        found = fetch_clock(self.bus, self.keys.clock, timeout_s=1.0)
-        if found is not None:
-            self.log(f"netem: joined the running clock (rtf {found.rtf:g}, "
-                     f"t = {found.now_ns() * 1e-9:.1f} s)")
-            return found
-        want = set(self.scn.ids())
+        """Join the clock the fleet runs, or start one once everyone awaited is here.
+
+        Agents serve the clock they run on, so a restarted netem finds it as soon as
+        they have reconnected (about a second after it listens again).
+        """
+        want = set(self.scn.ids()) | {f"{r}:{r}" for r in self.wait_for_roles}
         deadline = time.monotonic() + self.ready_timeout_s
-        if want - self._alive:
-            self.log(f"netem: waiting up to {self.ready_timeout_s:g} s for vehicles "
-                     f"{', '.join(sorted(want - self._alive))}")
-        while want - self._alive and time.monotonic() < deadline and not stop.is_set():
-            self._alive_changed.wait(0.1)
+        said = False
+        while not stop.is_set():
+            found = fetch_clock(self.bus, self.keys.clock, timeout_s=0.5)
+            if found is not None:
+                self.log(f"netem: joined the running clock (rtf {found.rtf:g}, "
+                         f"t = {found.now_ns() * 1e-9:.1f} s)")
+                return found
+            missing = want - self._alive
+            if not missing:
+                break
+            if time.monotonic() >= deadline:
+                self.log(f"netem: starting without {', '.join(sorted(missing))} (they join when they come)")
+                break
+            if not said:
+                self.log(f"netem: waiting up to {self.ready_timeout_s:g} s for {', '.join(sorted(missing))}")
+                said = True
+            self._alive_changed.wait(0.5)
             self._alive_changed.clear()
         if stop.is_set():
             return None
-        missing = want - self._alive
-        if missing:
-            self.log(f"netem: starting without {', '.join(sorted(missing))} (they join when they come)")
         clock = PacedClock.starting_in(self.start_delay_s, self.rtf)
         self.log(f"netem: clock starts, rtf {self.rtf:g}")
         return clock

@@ -151,8 +151,12 @@ class ZenohBus:
         return _Handle(q.undeclare)
 
     def query(self, key: str, timeout_s: float = 1.0) -> list[bytes]:
+        """Every answer of every queryable on ``key`` (no consolidation, all targets)."""
+        z = self._zenoh
         out = []
-        for reply in self.session.get(key, timeout=timeout_s):
+        replies = self.session.get(key, timeout=timeout_s, target=z.QueryTarget.ALL,
+                                   consolidation=z.ConsolidationMode.NONE)
+        for reply in replies:
             if reply.ok is not None:
                 out.append(reply.ok.payload.to_bytes())
         return out

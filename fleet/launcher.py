@@ -1,0 +1,188 @@
+"""``shoal up``: the live fleet on this machine, every role its own OS process.
+
+Starts netem (listening on a free loopback port), the recorder and one agent per
+scenario vehicle (all connecting to netem), shows a status line (simulation time,
+worst coordination error, frames delivered / dropped, late steps), stops every
+child cleanly at the end or on Ctrl-C, then prints the ``shoal analyze`` summary.
+
+Children die with the launcher (Linux PR_SET_PDEATHSIG), so a killed launcher
+leaves no orphans; their logs go to ``<out>.logs/<role>.log``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from fleet.common import EXIT_OK, EXIT_RUNTIME, InputError, load_scenario
+from shoal import messages as m
+from shoal.keys import Keys
+
+PR_SET_PDEATHSIG = 1
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    with contextlib.suppress(OSError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+class Status:
+    """What the status line shows, from the fleet's own messages."""
+
+    def __init__(self, keys: Keys) -> None:
+        self.keys = keys
+        self.t_ns = 0
+        self.gamma: dict[str, float] = {}
+        self.delivered = self.dropped = 0
+        self.late: dict[str, int] = {}
+        self.lock = threading.Lock()
+
+    def on_nav(self, key: str, payload: bytes) -> None:
+        try:
+            nav = m.decode(payload, m.Nav)
+        except m.DecodeError:
+            return
+        with self.lock:
+            self.gamma[nav.vehicle_id] = nav.gamma
+            self.t_ns = max(self.t_ns, nav.t_ns)
+
+    def on_event(self, key: str, payload: bytes) -> None:
+        try:
+            ev = m.decode(payload, m.EventMessage)
+        except m.DecodeError:
+            return
+        if isinstance(ev, m.ChannelEvent):
+            with self.lock:
+                if ev.fate == "delivered":
+                    self.delivered += 1
+                else:
+                    self.dropped += 1
+
+    def on_stats(self, key: str, payload: bytes) -> None:
+        try:
+            st = m.decode(payload, m.Stats)
+        except m.DecodeError:
+            return
+        with self.lock:
+            self.late[st.id] = st.counters.get("late_steps", 0)
+
+    def line(self, duration_s: float) -> str:
+        with self.lock:
+            g = list(self.gamma.values())
+            err = max(g) - min(g) if len(g) > 1 else float("nan")
+            return (f"t {self.t_ns * 1e-9:7.1f} / {duration_s:g} s   worst coordination error "
+                    f"{err:8.4f}   frames delivered {self.delivered}, dropped {self.dropped}   "
+                    f"late steps {sum(self.late.values())}")
+
+
+def cmd_up(args) -> int:
+    scn, _ = load_scenario(args)
+    duration = scn.clock.duration_s
+    out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scenario).stem}-live.mcap"
+    logs = out.with_suffix(".logs")
+    try:
+        logs.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot write {str(logs)!r}: {exc.strerror}") from None
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    sets = [a for o in args.overrides for a in ("--set", o)]
+    if args.duration_s is not None:
+        sets += ["--set", f"clock.duration_s={args.duration_s!r}"]
+    if args.seed is not None:
+        sets += ["--set", f"seed={args.seed}"]
+    base = [sys.executable, "-m", "fleet.cli"]
+    children: dict[str, subprocess.Popen] = {}
+
+    def spawn(name: str, argv: list[str]) -> None:
+        fh = open(logs / f"{name}.log", "wb")  # noqa: SIM115 - the child owns it
+        children[name] = subprocess.Popen(
+            base + argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            preexec_fn=_die_with_parent, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        fh.close()
+
+    # Every child before the launcher opens Zenoh: forking is only safe without threads.
+    spawn("netem", ["netem", "-s", args.scenario, "--rtf", repr(args.rtf), "-l", endpoint,
+                    "--wait-for", "recorder", *sets])
+    spawn("record", ["record", "-s", args.scenario, "-o", str(out), "-e", endpoint, *sets])
+    for v in scn.vehicle:
+        spawn(v.id, ["agent", "-s", args.scenario, "--id", v.id, "-e", endpoint, *sets])
+    agents = [v.id for v in scn.vehicle]
+    print(f"shoal up: fleet {scn.fleet.name}, {len(agents)} vehicles, rtf {args.rtf:g}, "
+          f"netem on {endpoint}; logs in {logs}/", file=sys.stderr)
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    from shoal.zbus import ZenohBus, ZenohSettings
+
+    keys = Keys(scn.fleet.name)
+    status = Status(keys)
+    tty = sys.stderr.isatty()
+    failed = False
+    bus = ZenohBus(ZenohSettings(connect=[endpoint]))
+    try:
+        bus.subscribe(keys.all_nav, status.on_nav)
+        bus.subscribe(keys.events, status.on_event)
+        bus.subscribe(f"{keys.everything.rstrip('*').rstrip('/')}/*/stats", status.on_stats)
+        last_print = 0.0
+        while not stop.is_set():
+            if all(children[a].poll() is not None for a in agents):
+                break
+            for name in ("netem", "record"):
+                if children[name].poll() is not None:
+                    print(f"\nshoal up: {name} exited early (code {children[name].returncode}); "
+                          f"see {logs / (name + '.log')}", file=sys.stderr)
+                    failed = True
+                    stop.set()
+            now = time.monotonic()
+            if tty or now - last_print >= 5.0:
+                last_print = now
+                line = status.line(duration)
+                sys.stderr.write(f"\r{line}" if tty else f"{line}\n")
+                sys.stderr.flush()
+            stop.wait(0.25)
+        if tty:
+            sys.stderr.write(f"\r{status.line(duration)}\n")
+    finally:
+        bus.close()
+        for name in agents + ["record", "netem"]:   # recorder before netem: it finishes its file
+            p = children[name]
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+                    failed = True
+    codes = {n: p.returncode for n, p in children.items()}
+    bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
+    if bad:
+        print(f"shoal up: children failed: {bad}; logs in {logs}/", file=sys.stderr)
+        failed = True
+    print(f"shoal up: recording {out}", file=sys.stderr)
+    if not args.no_analyze and out.exists():
+        from viz.analysis import analyze, format_report
+        from viz.mcap_io import read_recording
+
+        try:
+            print(format_report(analyze(read_recording(out)).report))
+        except ValueError as exc:
+            print(f"shoal up: cannot analyse {out}: {exc}", file=sys.stderr)
+            failed = True
+    return EXIT_RUNTIME if failed else EXIT_OK

@@ -1,0 +1,141 @@
+"""Real processes on loopback for the integration tests.
+
+``LiveFleet`` starts ``shoal netem``, ``shoal record`` and ``shoal agent`` as child
+processes on a free 127.0.0.1 port, and watches the fleet over its own Zenoh
+session: the latest nav of each vehicle, membership events, stats. Tests wait on
+conditions (a ``threading.Condition`` the callbacks notify) with timeouts, never
+on sleeps.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from fleet.launcher import free_port
+from shoal import messages as m
+from shoal.keys import Keys
+from shoal.zbus import ZenohBus, ZenohSettings
+
+ROOT = Path(__file__).resolve().parents[2]
+PAPER = ROOT / "scenarios" / "paper.toml"
+
+
+class LiveFleet:
+    def __init__(self, tmp: Path, *, rtf: float, sets: list[str] = (), fleet: str = "paper",
+                 endpoint: str | None = None, scenario: Path = PAPER) -> None:
+        self.tmp, self.rtf, self.scenario = tmp, rtf, scenario
+        self.sets = [a for s in sets for a in ("--set", s)]
+        self.own_port = endpoint is None
+        self.endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
+        self.keys = Keys(fleet)
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.cond = threading.Condition()
+        self.nav: dict[str, m.Nav] = {}
+        self.nav_count: dict[str, int] = {}
+        self.membership: list[tuple[float, m.Membership]] = []
+        self.stats: dict[str, m.Stats] = {}
+        self.delivered = 0
+        self.bus: ZenohBus | None = None
+
+    # -- processes --------------------------------------------------------------------
+    def spawn(self, name: str, argv: list[str]) -> subprocess.Popen:
+        log = open(self.tmp / f"{name}.log", "ab")  # noqa: SIM115
+        p = subprocess.Popen([sys.executable, "-m", "fleet.cli", *argv], stdout=log,
+                             stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                             env={**os.environ, "PYTHONUNBUFFERED": "1"}, cwd=ROOT)
+        log.close()
+        self.procs[name] = p
+        return p
+
+    def start_netem(self, *extra: str) -> subprocess.Popen:
+        return self.spawn("netem", ["netem", "-s", str(self.scenario), "--rtf", repr(self.rtf),
+                                    "-l", self.endpoint, *self.sets, *extra])
+
+    def start_recorder(self, out: Path) -> subprocess.Popen:
+        return self.spawn("record", ["record", "-s", str(self.scenario), "-o", str(out),
+                                     "-e", self.endpoint, *self.sets])
+
+    def start_agent(self, vid: str, *extra: str) -> subprocess.Popen:
+        return self.spawn(vid, ["agent", "-s", str(self.scenario), "--id", vid, "-e", self.endpoint,
+                                *self.sets, *extra])
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text(errors="replace")
+
+    # -- watching -----------------------------------------------------------------------
+    def watch(self) -> LiveFleet:
+        self.bus = ZenohBus(ZenohSettings(connect=[self.endpoint]))
+        self.bus.subscribe(self.keys.all_nav, self._on_nav)
+        self.bus.subscribe(self.keys.events, self._on_event)
+        self.bus.subscribe(f"shoal/{self.keys.fleet}/*/stats", self._on_stats)
+        return self
+
+    def _on_nav(self, key: str, payload: bytes) -> None:
+        nav = m.decode(payload, m.Nav)
+        with self.cond:
+            self.nav[nav.vehicle_id] = nav
+            self.nav_count[nav.vehicle_id] = self.nav_count.get(nav.vehicle_id, 0) + 1
+            self.cond.notify_all()
+
+    def _on_event(self, key: str, payload: bytes) -> None:
+        ev = m.decode(payload, m.EventMessage)
+        with self.cond:
+            if isinstance(ev, m.Membership):
+                self.membership.append((time.monotonic(), ev))
+            elif ev.fate == "delivered":
+                self.delivered += 1
+            self.cond.notify_all()
+
+    def _on_stats(self, key: str, payload: bytes) -> None:
+        st = m.decode(payload, m.Stats)
+        with self.cond:
+            self.stats[st.id] = st
+            self.cond.notify_all()
+
+    def wait_for(self, predicate, timeout_s: float, what: str):
+        with self.cond:
+            ok = self.cond.wait_for(predicate, timeout=timeout_s)
+        if not ok:
+            logs = {n: self.log(n)[-600:] for n in self.procs}
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; logs: {logs}")
+        return ok
+
+    def t_s(self, vid: str) -> float:
+        nav = self.nav.get(vid)
+        return nav.t_ns * 1e-9 if nav else -1.0
+
+    def coordination_error(self, ids) -> float:
+        g = [self.nav[i].gamma for i in ids]
+        return max(g) - min(g)
+
+    # -- teardown -------------------------------------------------------------------------
+    def stop(self, name: str, sig=signal.SIGINT, timeout_s: float = 15.0) -> int:
+        p = self.procs[name]
+        if p.poll() is None:
+            p.send_signal(sig)
+        try:
+            return p.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            raise AssertionError(f"{name} did not stop within {timeout_s} s after {sig!r}") from None
+
+    def close(self) -> None:
+        if self.bus is not None:
+            self.bus.close()
+        for name, p in self.procs.items():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 15
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()

@@ -1,0 +1,151 @@
+"""The live fleet: real OS processes over Zenoh on loopback, faults injected."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from fleet.runner import run
+from shoal import messages as m
+from shoal import scenario as sc
+from tests.integration.fleetproc import PAPER, ROOT
+from viz.analysis import analyze
+from viz.mcap_io import read_recording
+
+IDS = ("auv1", "auv2", "auv3")
+
+
+def test_shoal_up_reproduces_the_in_process_run(tmp_path):
+    out = tmp_path / "up.mcap"
+    proc = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "up", str(PAPER), "--rtf", "50", "--duration-s", "300",
+         "--out", str(out)], capture_output=True, text=True, timeout=120, cwd=ROOT, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "coordination error" in proc.stdout          # the analyze summary at the end
+    live = analyze(read_recording(out))
+    sim_out = tmp_path / "sim.mcap"
+    run(sc.load(PAPER, ["clock.duration_s=300"]), sim_out)
+    ref = analyze(read_recording(sim_out))
+    for pair, err in ref.pair_errors.items():
+        t = ref.t_s
+        live_err = np.interp(t, live.t_s, live.pair_errors[pair])
+        after = t >= 100.0
+        assert np.max(np.abs(live_err[after] - err[after])) < 0.2, pair
+        assert abs(live_err[-1]) < 0.1
+    # stronger than the issue asks: the channel decided the same fates
+    fates = lambda a: sorted((e.src, e.dst, e.seq, e.fate) for _, e in a.of_type(m.ChannelEvent)  # noqa: E731
+                             if e.t_tx_ns < 290e9)
+    assert fates(read_recording(out)) == fates(read_recording(sim_out))
+
+
+def test_kill_9_a_vehicle_then_it_rejoins(live, tmp_path):
+    f = live(rtf=20.0)
+    f.start_netem()
+    f.start_recorder(tmp_path / "run.mcap")
+    for v in IDS:
+        f.start_agent(v, "--duration-s", "600")
+    f.watch()
+    f.wait_for(lambda: all(f.t_s(v) >= 20.0 for v in IDS), 30, "the fleet to reach t = 20 s")
+    f.procs["auv3"].send_signal(signal.SIGKILL)
+    killed = time.monotonic()
+    f.wait_for(lambda: any(ev.vehicle_id == "auv3" and ev.change == "lost" for _, ev in f.membership),
+               5, "netem to report auv3 lost")
+    lost_at = next(t for t, ev in f.membership if ev.vehicle_id == "auv3" and ev.change == "lost")
+    assert lost_at - killed < 2.0
+    t_kill = f.t_s("auv1")
+    f.wait_for(lambda: f.t_s("auv1") >= t_kill + 40 and f.t_s("auv2") >= t_kill + 40, 10,
+               "auv1 and auv2 to carry on")
+    assert f.procs["auv1"].poll() is None and f.procs["auv2"].poll() is None
+    f.start_agent("auv3", "--duration-s", "600")
+    f.wait_for(lambda: sum(1 for _, ev in f.membership if ev.vehicle_id == "auv3"
+                           and ev.change == "joined") >= 2, 10, "auv3 to rejoin")
+    f.wait_for(lambda: f.t_s("auv3") > t_kill + 40, 10, "auv3 to step again")
+    gap = f.coordination_error(IDS)
+    assert gap > 5.0                                    # it restarted from its initial state
+    f.wait_for(lambda: f.coordination_error(IDS) < 0.5, 40, "auv3 to converge again")
+
+
+def test_netem_restart_keeps_the_clock_and_coordination_resumes(live, tmp_path):
+    f = live(rtf=20.0)
+    f.start_netem()
+    for v in IDS:
+        f.start_agent(v, "--duration-s", "600")
+    f.watch()
+    f.wait_for(lambda: all(f.t_s(v) >= 10.0 for v in IDS), 30, "the fleet to start")
+    clock = [m.decode(b, m.ClockInfo) for b in f.bus.query(f.keys.clock, 2.0)]
+    assert f.stop("netem") == 0
+    t_stop = f.t_s("auv2")
+    f.wait_for(lambda: all(f.t_s(v) >= t_stop + 20 for v in IDS), 10, "vehicles to go on without netem")
+    assert all(f.nav[v].neighbours_active == 0 and f.nav[v].gamma_dot == 0.5 for v in IDS)
+    assert all(f.procs[v].poll() is None for v in IDS)
+    delivered = f.delivered
+    f.start_netem()
+    f.wait_for(lambda: f.delivered > delivered, 15, "deliveries to resume after the restart")
+    after = [m.decode(b, m.ClockInfo).epoch_wall_ns for b in f.bus.query(f.keys.clock, 2.0)]
+    assert len(after) == 4                              # netem and the three agents answer
+    assert set(after) == {clock[0].epoch_wall_ns}       # one clock, before and after
+    assert "joined the running clock" in f.log("netem")
+    f.wait_for(lambda: any(f.nav[v].neighbours_active > 0 for v in IDS), 10, "neighbours heard again")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_recorder_stopped_mid_run(live, tmp_path, sig):
+    out = tmp_path / "run.mcap"
+    f = live(rtf=20.0)
+    f.start_netem("--wait-for", "recorder")
+    f.start_recorder(out)
+    for v in IDS:
+        f.start_agent(v, "--duration-s", "600")
+    f.watch()
+    f.wait_for(lambda: all(f.t_s(v) >= 60.0 for v in IDS), 30, "the fleet to reach t = 60 s")
+    t_at_signal = max(f.t_s(v) for v in IDS)
+    f.procs["record"].send_signal(sig)
+    f.procs["record"].wait(timeout=15)
+    rec = read_recording(out)
+    navs = [n for _, n in rec.of_type(m.Nav)]
+    last = max(n.t_ns for n in navs) * 1e-9
+    if sig == signal.SIGTERM:
+        assert f.procs["record"].returncode == 0
+        with open(out, "rb") as fh:                     # a finished file: summary and all
+            summary = make_reader(fh).get_summary()
+        assert summary is not None and summary.statistics.message_count == len(rec.messages)
+        assert not rec.truncated
+        assert last >= t_at_signal - 1.0
+    else:
+        # at most about one second of wall time (x rtf of sim time) is lost
+        assert last >= t_at_signal - 1.2 * f.rtf
+        assert analyze(rec).report["run"]["vehicles"] == list(IDS)
+    counts = {v: sum(1 for n in navs if n.vehicle_id == v) for v in IDS}
+    assert min(counts.values()) >= 10 * (last - 1)     # nothing missing before the end
+
+
+def test_two_fleets_on_one_network_do_not_mix(live, tmp_path):
+    a = live(rtf=20.0)
+    a.start_netem()
+    b = live(rtf=20.0, fleet="other", endpoint=a.endpoint, sets=["fleet.name=other"])
+    b.spawn("netem-b", ["netem", "-s", str(PAPER), "--rtf", "20", "-l", "tcp/127.0.0.1:0",
+                        "-e", a.endpoint, "--set", "fleet.name=other"])
+    a.start_recorder(tmp_path / "a.mcap")
+    b.spawn("record-b", ["record", "-s", str(PAPER), "-o", str(tmp_path / "b.mcap"), "-e", a.endpoint,
+                         "--set", "fleet.name=other"])
+    for v in IDS:
+        a.start_agent(v, "--duration-s", "40")
+        b.spawn(f"{v}-b", ["agent", "-s", str(PAPER), "--id", v, "-e", a.endpoint, "--duration-s", "40",
+                           "--set", "fleet.name=other"])
+    for name in [*IDS, *(f"{v}-b" for v in IDS)]:
+        proc = a.procs.get(name) or b.procs[name]
+        assert proc.wait(timeout=60) == 0, name
+    a.stop("record")
+    b.stop("record-b")
+    for path, fleet in ((tmp_path / "a.mcap", "paper"), (tmp_path / "b.mcap", "other")):
+        rec = read_recording(path)
+        topics = {t for t, _ in rec.messages}
+        assert topics and all(t.startswith(f"shoal/{fleet}/") for t in topics), topics
+        navs = [n for _, n in rec.of_type(m.Nav)]
+        assert len(navs) == 3 * 401                     # 40 s at 10 Hz, t = 0 ... 40 s
