@@ -129,7 +129,7 @@ class LiveFleet:
     def close(self) -> None:
         if self.bus is not None:
             self.bus.close()
-        for name, p in self.procs.items():
+        for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
         deadline = time.monotonic() + 15
