@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     a.add_argument("recording", metavar="RUN.mcap")
     a.add_argument("--json", action="store_true", help="print the full report as JSON")
-    a.add_argument("--quiet", "-q", action="store_true", 
+    a.add_argument("--quiet", "-q", action="store_true",
                    help="print no report (with --plots: just the files)")
     a.add_argument("--plots", metavar="DIR", help="write fig1/fig2/fig3 PNGs into DIR")
     a.add_argument("--after-s", type=float_arg(strictly_positive=False), default=300.0, metavar="S",
