@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 from agents.vehicle import Vehicle, VehicleNode
 from shoal import messages as m
+from shoal.bus import RejectLog
 from shoal.keys import Keys
 from shoal.pacing import PacedClock, fetch_clock
 
@@ -97,6 +98,7 @@ class LiveAgent:
             self.log(f"{v.id}: joining at t = {k * dt * 1e-9:.2f} s of simulation time")
         step_wall_s = dt * 1e-9 / clock.rtf
         self.node.on_used = self._on_used
+        rejects = RejectLog(self.log, v.id)
         next_report = time.monotonic()
         t = k * dt
         while t <= self.duration_ns:
@@ -111,6 +113,7 @@ class LiveAgent:
             res.steps += 1
             if time.monotonic() >= next_report:
                 next_report += REPORT_EVERY_S
+                rejects.check(v.counters.rejected, self.node.rejected)
                 self.node.announce(t)
                 self.bus.publish(self.keys.stats(v.id), m.encode(self.stats(t)))
             t += dt

@@ -266,7 +266,7 @@ def cmd_record(args) -> int:
         writer = McapRunWriter(fh, scenario_toml=text, scenario_resolved=sc.to_builtins(scn), metadata={
             "version": __version__, "git_revision": git_revision(), "seed": scn.seed,
             "fleet": scn.fleet.name, "law": scn.coordination.law, "tool": "shoal record"})
-        rec = LiveRecorder(writer, bus, Keys(scn.fleet.name), flush_every_s=args.flush_every_s)
+        rec = LiveRecorder(writer, bus, Keys(scn.fleet.name), flush_every_s=args.flush_every_s, log=log)
         log(f"record: fleet {scn.fleet.name} -> {out}")
         try:
             rec.run(stop)

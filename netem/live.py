@@ -24,6 +24,7 @@ from netem.channel import AcousticChannel
 from netem.node import NetemNode
 from shoal import messages as m
 from shoal import scenario as sc
+from shoal.bus import RejectLog
 from shoal.keys import Keys
 from shoal.pacing import PacedClock, fetch_clock
 
@@ -104,6 +105,7 @@ class LiveNetem:
             return
         self._clock_q = self.bus.serve(self.keys.clock, clock.encode)
         self.node = node = NetemNode(self.channel, self.bus, self.keys, self.node_hears, wake=self.wake)
+        rejects = RejectLog(self.log, "netem")
         next_report = time.monotonic()
         ahead_ns = int(self.lookahead_s * 1e9 * clock.rtf)
         while not stop.is_set():
@@ -115,6 +117,7 @@ class LiveNetem:
             sleep = min(MAX_SLEEP_S, max(0.0, wait_ns * 1e-9))
             if time.monotonic() >= next_report:
                 next_report += 1.0
+                rejects.check(node.rejected)
                 self.bus.publish(self.keys.netem_stats, m.encode(self.stats(now)))
             if sleep > 0:
                 self.wake.wait(sleep)

@@ -46,6 +46,21 @@ class Inbox:
         return len(self._items)
 
 
+class RejectLog:
+    """Log each kind of rejected input once, the first time it is counted."""
+
+    def __init__(self, log: Callable[[str], None], who: str) -> None:
+        self.log, self.who, self.seen = log, who, set()
+
+    def check(self, *counters) -> None:
+        for counter in counters:
+            for kind, n in list(counter.items()):
+                if n and kind not in self.seen:
+                    self.seen.add(kind)
+                    self.log(f"{self.who}: rejecting malformed input ({kind}); counted in its stats, "
+                             "logged once per kind")
+
+
 class Subscription(Protocol):
     def undeclare(self) -> None: ...
 

@@ -107,7 +107,10 @@ class ZenohBus:
             with self._lock:
                 pub = self._publishers.get(key)
                 if pub is None:
-                    pub = self._publishers[key] = self.session.declare_publisher(key)
+                    # BLOCK, not Zenoh's default DROP: under a burst (a flood of garbage,
+                    # a slow disk under the recorder) good messages are delayed, not lost.
+                    pub = self._publishers[key] = self.session.declare_publisher(
+                        key, congestion_control=self._zenoh.CongestionControl.BLOCK)
         pub.put(payload)
 
     def subscribe(self, keyexpr: str, callback: Callback) -> _Handle:

@@ -12,19 +12,22 @@ from __future__ import annotations
 import threading
 import time
 
+from shoal.bus import RejectLog
 from shoal.keys import Keys
 from viz.mcap_io import McapRunWriter
 from viz.recorder import RecorderNode
 
 
 class LiveRecorder:
-    def __init__(self, writer: McapRunWriter, bus, keys: Keys, *, flush_every_s: float = 1.0) -> None:
+    def __init__(self, writer: McapRunWriter, bus, keys: Keys, *, flush_every_s: float = 1.0,
+                 log=print) -> None:
         self.writer, self.flush_every_s = writer, flush_every_s
         self.wake = threading.Event()
         self.node = RecorderNode(writer, bus, keys)
         self.node.inbox.wake = self.wake
         self._token = bus.declare_token(keys.alive("recorder", "recorder"))
         self.flushes = 0
+        self.rejects = RejectLog(log, "record")
 
     def run(self, stop: threading.Event) -> None:
         next_flush = time.monotonic() + self.flush_every_s
@@ -33,6 +36,7 @@ class LiveRecorder:
             self.wake.clear()
             self.node.tick(self.node.last_t_ns)
             if time.monotonic() >= next_flush:
+                self.rejects.check(self.node.rejected)
                 self.writer.flush()
                 self.flushes += 1
                 next_flush = time.monotonic() + self.flush_every_s

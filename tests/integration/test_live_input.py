@@ -1,0 +1,158 @@
+"""Live processes against bad input: garbage on every key, lies, bad flags; and a new vehicle."""
+
+from __future__ import annotations
+
+import binascii
+import random
+import signal
+import struct
+import subprocess
+import sys
+
+import msgspec
+
+from fleet.launcher import free_port
+from fleet.runner import run
+from shoal import messages as m
+from shoal import scenario as sc
+from shoal.frame import CoordFrame, encode_frame
+from tests.integration.fleetproc import PAPER, ROOT
+from viz.mcap_io import read_recording
+
+IDS = ("auv1", "auv2", "auv3")
+N_GARBAGE = 10_000
+
+
+def garbage(rnd: random.Random, i: int) -> bytes:
+    good = encode_frame(CoordFrame("auv1", 1, 1, 1.0))
+    body = struct.pack(">B8sIqd", 0xA1, b"auv1", 1, 1, float("nan"))
+    nan_frame = body + struct.pack(">H", binascii.crc_hqx(body, 0xFFFF))
+    choice = i % 8
+    if choice == 0:
+        return rnd.randbytes(rnd.randint(0, 200))
+    if choice == 1:                                    # a valid rx cut short
+        rx = m.AcommsRx(t_ns=1, vehicle_id="auv1", src="auv2", seq=1, t_tx_ns=1, travel_s=0.0,
+                        range_m=None, frame=good)
+        data = m.encode(rx)
+        return data[: rnd.randint(0, len(data) - 1)]
+    if choice == 2:                                    # wrong types
+        return msgspec.msgpack.encode({"type": "nav/1", "t_ns": "soon", "gamma": [1, 2]})
+    if choice == 3:                                    # NaN gamma inside a well-formed frame
+        return m.encode(m.AcommsTx(t_ns=1, vehicle_id="auv1", frame=nan_frame))
+    if choice == 4:                                    # oversized: a payload, and a frame in a tx
+        return b"\x92" + rnd.randbytes(5_000) if i % 16 < 8 else m.encode(
+            m.AcommsTx(t_ns=1, vehicle_id="auv1", frame=good * 40))
+    if choice == 5:                                    # a frame whose key names another vehicle
+        return m.encode(m.AcommsTx(t_ns=1, vehicle_id="auv3", frame=good))
+    if choice == 6:                                    # an rx whose frame claims another sender
+        return m.encode(m.AcommsRx(t_ns=1, vehicle_id="auv1", src="auv2", seq=1, t_tx_ns=1,
+                                   travel_s=0.0, range_m=None, frame=good))
+    return msgspec.msgpack.encode({"type": "topology/1", "t_ns": -4, "hears": {"x": 1}})
+
+
+def test_garbage_on_every_key_is_counted_and_nothing_good_is_lost(live, tmp_path):
+    out = tmp_path / "run.mcap"
+    f = live(rtf=10.0)
+    f.start_netem("--wait-for", "recorder")
+    f.start_recorder(out)
+    for v in IDS:
+        f.start_agent(v, "--duration-s", "200")
+    f.watch()
+    f.wait_for(lambda: all(f.t_s(v) >= 5.0 for v in IDS), 30, "the fleet to start")
+    keys = [k for v in IDS for k in (f.keys.nav(v), f.keys.tx(v), f.keys.rx(v), f.keys.announce(v))]
+    keys += [f.keys.topology, f.keys.events]
+    rnd = random.Random(2026)
+    for key in keys:
+        for i in range(N_GARBAGE):
+            f.bus.publish(key, garbage(rnd, i))
+    assert all(f.t_s(v) < 190 for v in IDS), "the flood must land while the fleet runs"
+    for v in IDS:
+        assert f.procs[v].wait(timeout=60) == 0, f.log(v)[-800:]
+    f.wait_for(lambda: all(v in f.stats and f.stats[v].final for v in IDS), 10, "final agent stats")
+    for name in ("record", "netem"):
+        assert f.stop(name) == 0, f.log(name)[-800:]
+    for v in IDS:
+        rej = f.stats[v].rejected
+        assert sum(rej.values()) >= N_GARBAGE, (v, rej)      # every rx garbage counted
+        assert "src_mismatch" in rej
+        assert f.log(v).count("rejecting malformed input (rx_decode)") == 1   # logged once per kind
+    assert "rejecting malformed input" in f.log("netem")
+    rec = read_recording(out)
+    # every garbage payload is in the file: raw on _rejected/<key>, or, where it is a
+    # well-formed message whose frame is the bad part (netem's concern), as a message
+    kept = {k: rec.rejected.get(f"_rejected/{k}", 0) for k in keys}
+    for topic, msg in rec.messages:
+        if topic in kept and getattr(msg, "t_ns", None) == 1:
+            kept[topic] += 1
+    assert kept == {k: N_GARBAGE for k in keys}
+    netem_final = [s for _, s in rec.of_type(m.Stats) if s.role == "netem"]
+    assert netem_final and netem_final[-1].rejected.get("tx_key_mismatch", 0) >= N_GARBAGE // 8
+    navs = [n for _, n in rec.of_type(m.Nav)]
+    assert {v: sum(1 for n in navs if n.vehicle_id == v) for v in IDS} == {v: 2001 for v in IDS}
+    # the channel decided every good frame exactly as the in-process run does
+    sim = tmp_path / "sim.mcap"
+    run(sc.load(PAPER, ["clock.duration_s=200"]), sim)
+    fates = lambda r: sorted((e.src, e.dst, e.seq, e.fate) for _, e in r.of_type(m.ChannelEvent)  # noqa: E731
+                             if e.t_tx_ns < 190e9)
+    assert fates(rec) == fates(read_recording(sim))
+
+
+def test_a_new_vehicle_joins_a_running_fleet(live, tmp_path):
+    f = live(rtf=20.0)
+    f.start_netem()
+    for v in IDS:
+        f.start_agent(v, "--duration-s", "900")
+    f.watch()
+    f.wait_for(lambda: all(f.t_s(v) >= 20.0 for v in IDS), 30, "the fleet to start")
+    f.start_agent("auv4", "--path", "helix", "--path-offset", "0,0,5", "--start", "5,-25,10",
+                  "--gamma0", "60", "--hears", "auv3", "--heard-by", "auv3", "--duration-s", "900")
+    f.wait_for(lambda: any(ev.vehicle_id == "auv4" and ev.change == "joined" for _, ev in f.membership),
+               10, "auv4 to join")
+    f.wait_for(lambda: "auv4" in f.nav and f.nav["auv4"].neighbours_active > 0, 20, "auv4 to hear auv3")
+    f.wait_for(lambda: f.nav["auv3"].neighbours_active == 2, 20, "auv3 to hear auv2 and auv4")
+    f.wait_for(lambda: abs(f.nav["auv4"].gamma - f.nav["auv3"].gamma) < 0.5, 40,
+               "auv4 to converge with auv3")
+
+
+def _cli(*argv, timeout=30):
+    return subprocess.run([sys.executable, "-m", "fleet.cli", *argv], capture_output=True, text=True,
+                          timeout=timeout, cwd=ROOT, check=False)
+
+
+def test_bad_cli_input_exits_2_with_one_line():
+    cases = [
+        (["agent", "-s", str(PAPER), "--id", "auv9"], "give --path --start --hears"),
+        (["agent", "-s", str(PAPER), "--id", "auv1", "-e", "nonsense"], "endpoint 'nonsense'"),
+        (["up", str(PAPER), "--rtf", "0"], "--rtf"),
+        (["netem", "-s", str(PAPER), "--rtf", "fast"], "--rtf"),
+        (["agent", "-s", str(PAPER), "--id", "auv4", "--path", "helix", "--start", "1,2",
+          "--hears", "auv3"], "--start"),
+    ]
+    for argv, needle in cases:
+        proc = _cli(*argv)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2, (argv, proc.stderr)
+        assert len(lines) == 1 and needle in lines[0], (argv, lines)
+
+
+def test_agent_waits_for_an_unreachable_netem_and_stops_cleanly(tmp_path):
+    log = tmp_path / "agent.log"
+    with open(log, "wb") as fh:
+        p = subprocess.Popen([sys.executable, "-m", "fleet.cli", "agent", "-s", str(PAPER), "--id", "auv1",
+                              "-e", f"tcp/127.0.0.1:{free_port()}"], stdout=fh, stderr=subprocess.STDOUT,
+                             cwd=ROOT)
+    try:
+        # wait on the condition "the log says it is waiting", bounded
+        for _ in range(200):
+            if "waiting for the fleet clock" in log.read_text():
+                break
+            try:
+                p.wait(timeout=0.1)
+                raise AssertionError(f"agent exited: {log.read_text()}")
+            except subprocess.TimeoutExpired:
+                pass
+        assert "waiting for the fleet clock" in log.read_text()
+        assert p.poll() is None
+    finally:
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=10) == 0
