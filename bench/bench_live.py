@@ -1,0 +1,276 @@
+"""Live-fleet timing on this machine (issue: the live fleet).
+
+Prints, each next to a baseline measured in the same run:
+
+1. Delivery lateness (the sim time at which the receiving vehicle first uses a frame
+   minus its scheduled arrival), p50 / p99, at rtf 1, 10 and 50, beside the VM's own
+   scheduling noise (overshoot of a 1 ms sleep, sampled while the fleet runs).
+2. The netem hop: tx -> rx wall latency with zero modelled delay, against a raw Zenoh
+   relay (a process that republishes what it receives) over the same loopback.
+3. Late steps of 3 vehicles + netem + recorder at rising rtf.
+4. Twenty vehicles at rtf 1: CPU and resident memory per agent, late steps.
+
+Usage: python bench/bench_live.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from fleet.launcher import free_port  # noqa: E402
+from shoal import messages as m  # noqa: E402
+from shoal.frame import CoordFrame, encode_frame  # noqa: E402
+from shoal.keys import Keys  # noqa: E402
+from shoal.pacing import fetch_clock  # noqa: E402
+from shoal.zbus import ZenohBus, ZenohSettings  # noqa: E402
+from viz.mcap_io import read_recording  # noqa: E402
+
+PAPER = ROOT / "scenarios" / "paper.toml"
+CLI = [sys.executable, "-m", "fleet.cli"]
+
+
+class SleepNoise(threading.Thread):
+    """Overshoot of time.sleep(1 ms), sampled continuously: the VM's own stalls."""
+
+    def __init__(self) -> None:
+        super().__init__(daemon=True)
+        self.samples: list[float] = []
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop.is_set():
+            t0 = time.perf_counter()
+            time.sleep(0.001)
+            self.samples.append(time.perf_counter() - t0 - 0.001)
+
+    def pct(self, q: float) -> float:
+        return float(np.percentile(self.samples, q)) if self.samples else float("nan")
+
+
+def up(scenario: Path, rtf: float, duration_s: float, out: Path, sets=()) -> subprocess.CompletedProcess:
+    argv = [*CLI, "up", str(scenario), "--rtf", str(rtf), "--duration-s", str(duration_s),
+            "--out", str(out), "--no-analyze", *[a for s in sets for a in ("--set", s)]]
+    return subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=600, check=False)
+
+
+def agent_stats(out: Path) -> list[m.Stats]:
+    rec = read_recording(out)
+    return [s for _, s in rec.of_type(m.Stats) if s.role == "agent"]
+
+
+def lateness_and_late_steps(out: Path) -> tuple[np.ndarray, int, int]:
+    stats = agent_stats(out)
+    lat = np.array([x for s in stats for x in s.lateness_ns], dtype=float) * 1e-9
+    finals = {s.id: s for s in stats if s.final}
+    late = sum(s.counters["late_steps"] for s in finals.values())
+    steps = sum(s.counters["steps"] for s in finals.values())
+    return lat, late, steps
+
+
+def bench_lateness(tmp: Path, quick: bool) -> None:
+    print("== 1. delivery lateness (sim time a frame is first used - its arrival time) ==")
+    for rtf, dur in ((1, 20 if quick else 60), (10, 60 if quick else 200), (50, 200 if quick else 600)):
+        noise = SleepNoise()
+        noise.start()
+        out = tmp / f"lat{rtf}.mcap"
+        proc = up(PAPER, rtf, dur, out)
+        noise.stop.set()
+        noise.join()
+        if proc.returncode != 0:
+            print(f"  rtf {rtf}: shoal up failed: {proc.stderr[-500:]}")
+            continue
+        lat, late, steps = lateness_and_late_steps(out)
+        print(f"  rtf {rtf:>3}  frames used {lat.size:5d}  lateness p50 {np.percentile(lat, 50) * 1e3:7.2f} ms "
+              f"p99 {np.percentile(lat, 99) * 1e3:7.2f} ms max {lat.max() * 1e3:7.2f} ms (sim)  | "
+              f"VM sleep overshoot p50 {noise.pct(50) * 1e3:.2f} p99 {noise.pct(99) * 1e3:.2f} "
+              f"max {max(noise.samples) * 1e3:.1f} ms (wall) -> x rtf p99 {noise.pct(99) * rtf * 1e3:.1f} ms "
+              f"| late steps {late}/{steps}")
+
+
+def _percentiles(xs: list[float]) -> str:
+    a = np.array(xs) * 1e3
+    return f"p50 {np.percentile(a, 50):.3f} ms  p99 {np.percentile(a, 99):.3f} ms"
+
+
+def bench_hop(tmp: Path, quick: bool) -> None:
+    print("\n== 2. the netem hop (zero modelled delay) against a raw Zenoh relay ==")
+    n = 200 if quick else 1000
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    relay_port = free_port()
+    relay_ep = f"tcp/127.0.0.1:{relay_port}"
+    relay_src = (
+        "import sys, threading, signal\n"
+        "sys.path.insert(0, %r)\n"
+        "from shoal.zbus import ZenohBus, ZenohSettings\n"
+        "bus = ZenohBus(ZenohSettings(listen=[%r]))\n"
+        "bus.subscribe('bench/ping', lambda k, p: bus.publish('bench/pong', p))\n"
+        "stop = threading.Event(); signal.signal(signal.SIGTERM, lambda *a: stop.set())\n"
+        "print('ready', flush=True); stop.wait(); bus.close()\n" % (str(ROOT), relay_ep)
+    )
+    relay = subprocess.Popen([sys.executable, "-c", relay_src], stdout=subprocess.PIPE, text=True)
+    netem = subprocess.Popen([*CLI, "netem", "-s", str(PAPER), "--rtf", "1", "-l", ep, "--lookahead-ms", "0",
+                              "--ready-timeout-s", "0", "--set", "channel.latency_s=0",
+                              "--set", "channel.outage.down_fraction=0"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    relay.stdout.readline()
+    for line in netem.stderr:                      # wait for netem's clock to start
+        if "clock starts" in line:
+            break
+    keys = Keys("paper")
+    try:
+        with ZenohBus(ZenohSettings(connect=[ep, relay_ep])) as bus:
+            clock = None
+            for _ in range(50):
+                clock = fetch_clock(bus, keys.clock, 0.5)
+                if clock:
+                    break
+            got: dict[int, float] = {}
+            cond = threading.Condition()
+
+            def on_rx(k, p):
+                rx = m.decode(p, m.AcommsRx)
+                with cond:
+                    got[rx.seq] = time.perf_counter()
+                    cond.notify_all()
+
+            def on_pong(k, p):
+                with cond:
+                    got[int.from_bytes(p[:4], "big")] = time.perf_counter()
+                    cond.notify_all()
+
+            bus.subscribe(keys.rx("auv2"), on_rx)
+            bus.subscribe("bench/pong", on_pong)
+
+            def measure(send) -> list[float]:
+                lat = []
+                for i in range(n + 20):
+                    got.pop(i, None)
+                    t0 = time.perf_counter()
+                    send(i)
+                    with cond:
+                        cond.wait_for(lambda i=i: i in got, timeout=2.0)
+                    if i in got and i >= 20:                 # the first 20 warm routes up
+                        lat.append(got[i] - t0)
+                return lat
+
+            def send_tx(i):
+                t = max(0, clock.now_ns())
+                frame = encode_frame(CoordFrame("auv1", i, t, 1.0))
+                bus.publish(keys.tx("auv1"), m.encode(m.AcommsTx(t_ns=t, vehicle_id="auv1", frame=frame)))
+
+            def send_ping(i):
+                bus.publish("bench/ping", i.to_bytes(4, "big") + b"\0" * 80)
+
+            raw = measure(send_ping)
+            hop = measure(send_tx)
+            raw2 = measure(send_ping)
+            raw_all = raw + raw2
+            print(f"  raw Zenoh relay (2 hops via a Python echo)  {_percentiles(raw_all)}  ({len(raw_all)} pings)")
+            print(f"  netem hop (tx -> netem -> rx)               {_percentiles(hop)}  ({len(hop)} frames)")
+            print(f"  ratio of medians {statistics.median(hop) / statistics.median(raw_all):.2f}x raw")
+    finally:
+        netem.terminate()
+        relay.terminate()
+        netem.stderr.close()
+        netem.wait(10)
+        relay.wait(10)
+
+
+def bench_rtf(tmp: Path, quick: bool) -> None:
+    print("\n== 3. late steps, 3 vehicles + netem + recorder ==")
+    for rtf in ((50, 100) if quick else (25, 50, 75, 100, 150)):
+        out = tmp / f"rtf{rtf}.mcap"
+        proc = up(PAPER, rtf, 5.0 * rtf if not quick else 2.0 * rtf, out)
+        if proc.returncode != 0:
+            print(f"  rtf {rtf}: shoal up failed: {proc.stderr[-300:]}")
+            continue
+        _, late, steps = lateness_and_late_steps(out)
+        print(f"  rtf {rtf:>4}  late steps {late:5d} of {steps:6d}  ({late / max(steps, 1) * 100:.2f} %)")
+
+
+def twenty_vehicle_scenario(path: Path) -> None:
+    text = PAPER.read_text().split("[[vehicle]]")[0]
+    for i in range(20):
+        hears = ", ".join(f'"v{j}"' for j in (i - 1, i + 1) if 0 <= j < 20)
+        text += (f'[[vehicle]]\nid = "v{i}"\npath = "helix"\npath_offset_m = [0.0, 0.0, {-5.0 * i}]\n'
+                 f"start_position_m = [5.0, -10.0, {-5.0 * i + 5.0}]\ngamma0 = {79.5 - i}\n"
+                 f"hears = [{hears}]\n\n")
+    path.write_text(text)
+
+
+def _proc_cpu_rss(pid: int) -> tuple[float, int]:
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    cpu = (int(fields[11]) + int(fields[12])) / 100.0          # utime + stime, clock ticks
+    rss = 0
+    with open(f"/proc/{pid}/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                rss = int(line.split()[1]) * 1024
+    return cpu, rss
+
+
+def bench_twenty(tmp: Path, quick: bool) -> None:
+    print("\n== 4. twenty vehicles at rtf 1 ==")
+    scn = tmp / "twenty.toml"
+    twenty_vehicle_scenario(scn)
+    dur = 15.0 if quick else 40.0
+    out = tmp / "twenty.mcap"
+    argv = [*CLI, "up", str(scn), "--rtf", "1", "--duration-s", str(dur), "--out", str(out), "--no-analyze"]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    samples: dict[int, tuple[float, int, float]] = {}
+    t_end = time.monotonic() + dur + 60
+    while proc.poll() is None and time.monotonic() < t_end:
+        for p in Path("/proc").iterdir():
+            if not p.name.isdigit():
+                continue
+            try:
+                cmd = (p / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"agent" in cmd and str(scn).encode() in cmd:
+                try:
+                    cpu, rss = _proc_cpu_rss(int(p.name))
+                except OSError:
+                    continue
+                first = samples.get(int(p.name))
+                samples[int(p.name)] = (cpu, max(rss, first[1] if first else 0),
+                                        first[2] if first else time.monotonic())
+        time.sleep(1.0)
+    proc.wait(timeout=120)
+    _, late, steps = lateness_and_late_steps(out)
+    rss = [s[1] for s in samples.values()]
+    cpu_pct = [s[0] / max(1e-9, dur) * 100 for s in samples.values()]
+    print(f"  {len(samples)} agents: resident memory per agent max {max(rss) / 2**20:.1f} MB "
+          f"(median {statistics.median(rss) / 2**20:.1f} MB); CPU per agent ~{statistics.median(cpu_pct):.1f} % "
+          f"of a core (sum {sum(cpu_pct):.0f} %); late steps {late} of {steps} ({late / max(steps, 1) * 100:.2f} %)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--only", choices=("lateness", "hop", "rtf", "twenty"))
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        t = Path(tmp)
+        for name, fn in (("lateness", bench_lateness), ("hop", bench_hop), ("rtf", bench_rtf),
+                         ("twenty", bench_twenty)):
+            if args.only in (None, name):
+                fn(t, args.quick)
+
+
+if __name__ == "__main__":
+    main()
