@@ -92,8 +92,9 @@ def bench_lateness(tmp: Path, quick: bool) -> None:
             print(f"  rtf {rtf}: shoal up failed: {proc.stderr[-500:]}")
             continue
         lat, late, steps = lateness_and_late_steps(out)
-        print(f"  rtf {rtf:>3}  frames used {lat.size:5d}  lateness p50 {np.percentile(lat, 50) * 1e3:7.2f} ms "
-              f"p99 {np.percentile(lat, 99) * 1e3:7.2f} ms max {lat.max() * 1e3:7.2f} ms (sim)  | "
+        p50, p99 = np.percentile(lat, 50) * 1e3, np.percentile(lat, 99) * 1e3
+        print(f"  rtf {rtf:>3}  frames used {lat.size:5d}  lateness p50 {p50:7.2f} ms "
+              f"p99 {p99:7.2f} ms max {lat.max() * 1e3:7.2f} ms (sim)  | "
               f"VM sleep overshoot p50 {noise.pct(50) * 1e3:.2f} p99 {noise.pct(99) * 1e3:.2f} "
               f"max {max(noise.samples) * 1e3:.1f} ms (wall) -> x rtf p99 {noise.pct(99) * rtf * 1e3:.1f} ms "
               f"| late steps {late}/{steps}")
@@ -113,12 +114,12 @@ def bench_hop(tmp: Path, quick: bool) -> None:
     relay_ep = f"tcp/127.0.0.1:{relay_port}"
     relay_src = (
         "import sys, threading, signal\n"
-        "sys.path.insert(0, %r)\n"
+        f"sys.path.insert(0, {str(ROOT)!r})\n"
         "from shoal.zbus import ZenohBus, ZenohSettings\n"
-        "bus = ZenohBus(ZenohSettings(listen=[%r]))\n"
+        f"bus = ZenohBus(ZenohSettings(listen=[{relay_ep!r}]))\n"
         "bus.subscribe('bench/ping', lambda k, p: bus.publish('bench/pong', p))\n"
         "stop = threading.Event(); signal.signal(signal.SIGTERM, lambda *a: stop.set())\n"
-        "print('ready', flush=True); stop.wait(); bus.close()\n" % (str(ROOT), relay_ep)
+        "print('ready', flush=True); stop.wait(); bus.close()\n"
     )
     relay = subprocess.Popen([sys.executable, "-c", relay_src], stdout=subprocess.PIPE, text=True)
     netem = subprocess.Popen([*CLI, "netem", "-s", str(PAPER), "--rtf", "1", "-l", ep, "--lookahead-ms", "0",
@@ -178,7 +179,8 @@ def bench_hop(tmp: Path, quick: bool) -> None:
             hop = measure(send_tx)
             raw2 = measure(send_ping)
             raw_all = raw + raw2
-            print(f"  raw Zenoh relay (2 hops via a Python echo)  {_percentiles(raw_all)}  ({len(raw_all)} pings)")
+            print(f"  raw Zenoh relay (2 hops via a Python echo)  {_percentiles(raw_all)}  "
+                  f"({len(raw_all)} pings)")
             print(f"  netem hop (tx -> netem -> rx)               {_percentiles(hop)}  ({len(hop)} frames)")
             print(f"  ratio of medians {statistics.median(hop) / statistics.median(raw_all):.2f}x raw")
     finally:
@@ -255,8 +257,9 @@ def bench_twenty(tmp: Path, quick: bool) -> None:
     rss = [s[1] for s in samples.values()]
     cpu_pct = [s[0] / max(1e-9, dur) * 100 for s in samples.values()]
     print(f"  {len(samples)} agents: resident memory per agent max {max(rss) / 2**20:.1f} MB "
-          f"(median {statistics.median(rss) / 2**20:.1f} MB); CPU per agent ~{statistics.median(cpu_pct):.1f} % "
-          f"of a core (sum {sum(cpu_pct):.0f} %); late steps {late} of {steps} ({late / max(steps, 1) * 100:.2f} %)")
+          f"(median {statistics.median(rss) / 2**20:.1f} MB); CPU per agent "
+          f"~{statistics.median(cpu_pct):.1f} % of a core (sum {sum(cpu_pct):.0f} %); "
+          f"late steps {late} of {steps} ({late / max(steps, 1) * 100:.2f} %)")
 
 
 def main() -> None:
