@@ -69,6 +69,15 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--after-s", type=float_arg(strictly_positive=False), default=300.0, metavar="S",
                    help="path errors are reported as maxima over t >= S (default 300)")
 
+    rc = sub.add_parser(
+        "recover", help="rewrite a recording cut short (killed recorder) as a finished MCAP file",
+        description="Read BROKEN.mcap as far as it goes and write everything in it (schemas, channels, "
+        "messages, attachments, metadata) to a finished, indexed file.",
+    )
+    rc.add_argument("recording", metavar="BROKEN.mcap")
+    rc.add_argument("--out", "-o", required=True, metavar="FIXED.mcap")
+    rc.set_defaults(func=cmd_recover)
+
     from fleet import live
 
     live.register(sub)
@@ -159,6 +168,22 @@ def cmd_analyze(args) -> int:
         files = write_figures(an, args.plots)
         print(("" if args.quiet else "\n") + "figures: " + ", ".join(str(f) for f in files),
               file=sys.stderr if args.json else sys.stdout)
+    return EXIT_OK
+
+
+def cmd_recover(args) -> int:
+    from viz.mcap_io import recover
+
+    src, dst = Path(args.recording), Path(args.out)
+    if not src.is_file():
+        raise InputError(f"recording {str(src)!r} not found")
+    if src.resolve() == dst.resolve():
+        raise InputError("--out must be another file than the recording")
+    try:
+        n, truncated = recover(src, dst)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{src}: {exc}") from None
+    print(f"recovered {n} messages from {src}{' (it was cut short)' if truncated else ''} into {dst}")
     return EXIT_OK
 
 

@@ -46,7 +46,7 @@ class Status:
     def __init__(self, keys: Keys) -> None:
         self.keys = keys
         self.t_ns = 0
-        self.gamma: dict[str, float] = {}
+        self.gamma: dict[str, tuple[int, float, float]] = {}   # vid -> (t_ns, gamma, gamma_dot)
         self.delivered = self.dropped = 0
         self.late: dict[str, int] = {}
         self.lock = threading.Lock()
@@ -57,7 +57,7 @@ class Status:
         except m.DecodeError:
             return
         with self.lock:
-            self.gamma[nav.vehicle_id] = nav.gamma
+            self.gamma[nav.vehicle_id] = (nav.t_ns, nav.gamma, nav.gamma_dot)
             self.t_ns = max(self.t_ns, nav.t_ns)
 
     def on_event(self, key: str, payload: bytes) -> None:
@@ -82,7 +82,8 @@ class Status:
 
     def line(self, duration_s: float) -> str:
         with self.lock:
-            g = list(self.gamma.values())
+            # latest samples come from different steps: compare them at one time
+            g = [gam + rate * (self.t_ns - t) * 1e-9 for t, gam, rate in self.gamma.values()]
             err = max(g) - min(g) if len(g) > 1 else float("nan")
             return (f"t {self.t_ns * 1e-9:7.1f} / {duration_s:g} s   worst coordination error "
                     f"{err:8.4f}   frames delivered {self.delivered}, dropped {self.dropped}   "

@@ -156,3 +156,36 @@ def read_recording(path: str | Path) -> Recording:
                 raise ValueError(f"{path}: not a readable MCAP file ({exc})") from None
             rec.truncated = True
     return rec
+
+
+def recover(src: str | Path, dst: str | Path) -> tuple[int, bool]:
+    """Rewrite what can be read of ``src`` (e.g. a recorder killed with SIGKILL) as a
+    finished MCAP file ``dst``: every schema, channel, message (raw ones included),
+    attachment and metadata record, in order. Returns (messages, src_was_truncated)."""
+    schemas: dict[int, int] = {}
+    channels: dict[int, int] = {}
+    count, truncated = 0, False
+    with open(src, "rb") as fin, open(dst, "wb") as fout:
+        w = Writer(fout, chunk_size=DEFAULT_CHUNK_BYTES, compression=CompressionType.ZSTD)
+        w.start(profile="", library=f"shoal/{__version__} (recovered)")
+        try:
+            for r in StreamReader(fin).records:
+                name = type(r).__name__
+                if name == "Schema":
+                    schemas[r.id] = w.register_schema(r.name, r.encoding, r.data)
+                elif name == "Channel":
+                    channels[r.id] = w.register_channel(r.topic, r.message_encoding,
+                                                        schemas.get(r.schema_id, 0), dict(r.metadata))
+                elif name == "Message" and r.channel_id in channels:
+                    w.add_message(channels[r.channel_id], r.log_time, r.data, r.publish_time, r.sequence)
+                    count += 1
+                elif name == "Attachment":
+                    w.add_attachment(r.create_time, r.log_time, r.name, r.media_type, r.data)
+                elif name == "Metadata":
+                    w.add_metadata(r.name, dict(r.metadata))
+        except Exception:  # the torn tail of a killed writer
+            truncated = True
+        w.add_metadata("shoal.recovered", {"from": str(src), "messages": str(count),
+                                           "truncated": str(truncated)})
+        w.finish()
+    return count, truncated

@@ -121,6 +121,13 @@ def test_recorder_stopped_mid_run(live, tmp_path, sig):
         # at most about one second of wall time (x rtf of sim time) is lost
         assert last >= t_at_signal - 1.2 * f.rtf
         assert analyze(rec).report["run"]["vehicles"] == list(IDS)
+        fixed = tmp_path / "fixed.mcap"
+        proc = subprocess.run([sys.executable, "-m", "fleet.cli", "recover", str(out), "--out", str(fixed)],
+                              capture_output=True, text=True, timeout=60, cwd=ROOT, check=False)
+        assert proc.returncode == 0, proc.stderr
+        with open(fixed, "rb") as fh:
+            assert make_reader(fh).get_summary().statistics.message_count == len(rec.messages)
+        assert read_recording(fixed).messages == rec.messages
     counts = {v: sum(1 for n in navs if n.vehicle_id == v) for v in IDS}
     assert min(counts.values()) >= 10 * (last - 1)     # nothing missing before the end
 
