@@ -65,6 +65,19 @@ class LiveFleet:
         return self.spawn(vid, ["agent", "-s", str(self.scenario), "--id", vid, "-e", self.endpoint,
                                 *self.sets, *extra])
 
+    def start_fleet(self, ids, duration_s: float, out: Path | None = None, *, until_s: float = 0.0):
+        """netem (waiting for the recorder when there is one), the recorder, the agents;
+        then watch, and wait until every vehicle has reached ``until_s``."""
+        self.start_netem(*(("--wait-for", "recorder") if out else ()))
+        if out:
+            self.start_recorder(out)
+        for v in ids:
+            self.start_agent(v, "--duration-s", repr(float(duration_s)))
+        self.watch()
+        self.wait_for(lambda: all(self.t_s(v) >= until_s for v in ids), 30,
+                      f"the fleet to reach t = {until_s} s")
+        return self
+
     def log(self, name: str) -> str:
         return (self.tmp / f"{name}.log").read_text(errors="replace")
 

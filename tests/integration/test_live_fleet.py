@@ -45,13 +45,7 @@ def test_shoal_up_reproduces_the_in_process_run(tmp_path):
 
 
 def test_kill_9_a_vehicle_then_it_rejoins(live, tmp_path):
-    f = live(rtf=20.0)
-    f.start_netem()
-    f.start_recorder(tmp_path / "run.mcap")
-    for v in IDS:
-        f.start_agent(v, "--duration-s", "600")
-    f.watch()
-    f.wait_for(lambda: all(f.t_s(v) >= 20.0 for v in IDS), 30, "the fleet to reach t = 20 s")
+    f = live(rtf=20.0).start_fleet(IDS, 600, tmp_path / "run.mcap", until_s=20.0)
     f.procs["auv3"].send_signal(signal.SIGKILL)
     killed = time.monotonic()
     f.wait_for(lambda: any(ev.vehicle_id == "auv3" and ev.change == "lost" for _, ev in f.membership),
@@ -72,12 +66,7 @@ def test_kill_9_a_vehicle_then_it_rejoins(live, tmp_path):
 
 
 def test_netem_restart_keeps_the_clock_and_coordination_resumes(live, tmp_path):
-    f = live(rtf=20.0)
-    f.start_netem()
-    for v in IDS:
-        f.start_agent(v, "--duration-s", "600")
-    f.watch()
-    f.wait_for(lambda: all(f.t_s(v) >= 10.0 for v in IDS), 30, "the fleet to start")
+    f = live(rtf=20.0).start_fleet(IDS, 600, until_s=10.0)
     clock = [m.decode(b, m.ClockInfo) for b in f.bus.query(f.keys.clock, 2.0)]
     assert f.stop("netem") == 0
     t_stop = f.t_s("auv2")
@@ -97,13 +86,7 @@ def test_netem_restart_keeps_the_clock_and_coordination_resumes(live, tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
 def test_recorder_stopped_mid_run(live, tmp_path, sig):
     out = tmp_path / "run.mcap"
-    f = live(rtf=20.0)
-    f.start_netem("--wait-for", "recorder")
-    f.start_recorder(out)
-    for v in IDS:
-        f.start_agent(v, "--duration-s", "600")
-    f.watch()
-    f.wait_for(lambda: all(f.t_s(v) >= 60.0 for v in IDS), 30, "the fleet to reach t = 60 s")
+    f = live(rtf=20.0).start_fleet(IDS, 600, out, until_s=60.0)
     t_at_signal = max(f.t_s(v) for v in IDS)
     f.procs["record"].send_signal(sig)
     f.procs["record"].wait(timeout=15)

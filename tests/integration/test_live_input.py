@@ -52,13 +52,7 @@ def garbage(rnd: random.Random, i: int) -> bytes:
 
 def test_garbage_on_every_key_is_counted_and_nothing_good_is_lost(live, tmp_path):
     out = tmp_path / "run.mcap"
-    f = live(rtf=10.0)
-    f.start_netem("--wait-for", "recorder")
-    f.start_recorder(out)
-    for v in IDS:
-        f.start_agent(v, "--duration-s", "200")
-    f.watch()
-    f.wait_for(lambda: all(f.t_s(v) >= 5.0 for v in IDS), 30, "the fleet to start")
+    f = live(rtf=10.0).start_fleet(IDS, 200, out, until_s=5.0)
     keys = [k for v in IDS for k in (f.keys.nav(v), f.keys.tx(v), f.keys.rx(v), f.keys.announce(v))]
     keys += [f.keys.topology, f.keys.events]
     rnd = random.Random(2026)
@@ -98,12 +92,7 @@ def test_garbage_on_every_key_is_counted_and_nothing_good_is_lost(live, tmp_path
 
 
 def test_a_new_vehicle_joins_a_running_fleet(live, tmp_path):
-    f = live(rtf=20.0)
-    f.start_netem()
-    for v in IDS:
-        f.start_agent(v, "--duration-s", "900")
-    f.watch()
-    f.wait_for(lambda: all(f.t_s(v) >= 20.0 for v in IDS), 30, "the fleet to start")
+    f = live(rtf=20.0).start_fleet(IDS, 900, until_s=20.0)
     f.start_agent("auv4", "--path", "helix", "--path-offset", "0,0,5", "--start", "5,-25,10",
                   "--gamma0", "60", "--hears", "auv3", "--heard-by", "auv3", "--duration-s", "900")
     f.wait_for(lambda: any(ev.vehicle_id == "auv4" and ev.change == "joined" for _, ev in f.membership),
