@@ -1,17 +1,30 @@
-"""The acoustic channel, pure and seeded (ACOUSTICS.md; the seed paper's abstraction).
+"""The acoustic channel, pure and seeded (ACOUSTICS.md).
 
-For every transmitted frame and every receiver that hears its sender (the scenario's
-``hears`` lists), the channel decides one fate: delivered at ``t_tx + latency``,
-or dropped with a reason. Loss processes, each with its own reason, applied in
-this order (the first that drops the frame names it):
+For every transmitted frame and every receiver that hears its sender (the
+topology), the channel decides one fate: delivered at time T with metadata, or
+dropped with a reason. Nothing here reads a clock: time is passed in.
 
-- ``outage``: periodic fleet-wide link failures: up for ``(1 - down_fraction)`` of
-  every ``period_s`` (starting at ``phase_s``), then down; a frame sent while its
-  link is down is lost (CONTROL.md section 4: down 75 % of every 10 s).
-- ``bernoulli``: independent loss with probability ``p`` per (frame, receiver).
+Timing of one frame::
 
-Random draws are counter-based (``netem.rng``), so fates do not depend on the order
-in which frames are submitted. Nothing here reads a clock: time is passed in.
+    t_start   = t_tx (ALOHA) or the sender's next TDMA slot
+    airtime   = preamble + 8 (header + payload) / bit rate
+    t_arrival = t_start + latency + range / c + airtime
+    receiver busy from t_arrival - airtime to t_arrival
+
+Fates decided at transmit, in this order (the first that applies names the drop):
+``too_long`` (longer than the modem's frame), ``modem_busy`` (the sender's modem is
+still on air or already has a frame waiting for its slot: refused, not queued),
+``out_of_range``, ``outage`` (periodic and explicit windows, fleet-wide or per link),
+``bernoulli``, ``burst`` (Gilbert-Elliott per directed link, rates in time),
+``bit_errors`` (SNR -> BER -> PER). Fates decided at arrival, once every frame that
+could overlap it has been submitted: ``half_duplex`` (the receiver was transmitting),
+``collision`` (another arrival overlapped at the receiver, within interference range:
+both lost in ``drop`` mode; in ``sinr`` mode the interferers' received power is added
+to the noise and the PER decides).
+
+Random draws are counter-based (``netem.rng``): a fate never depends on the order in
+which frames reach the channel, only on (seed, process, link, sequence number).
+Gilbert-Elliott states evolve per directed link in that link's own frame order.
 """
 
 from __future__ import annotations
@@ -21,12 +34,15 @@ import math
 from collections import Counter
 from dataclasses import dataclass, field
 
+from netem import physics
 from netem.rng import name_key, uniform
 from shoal import messages as m
 from shoal.clock import s_to_ns
-from shoal.scenario import ChannelCfg
+from shoal.scenario import ChannelCfg, resolve_modem
 
 Vec3 = tuple[float, float, float]
+DEFAULT_TDMA_RANGE_M = 1500.0
+COORD_FRAME_BYTES = 31
 
 
 @dataclass(slots=True)
@@ -36,25 +52,95 @@ class ChannelStats:
     dropped: Counter = field(default_factory=Counter)
 
 
+@dataclass(slots=True)
+class _Reception:
+    src: str
+    dst: str
+    seq: int
+    t_tx_ns: int
+    t_start_ns: int
+    t_begin_ns: int              # first bit at the receiver
+    t_arrival_ns: int            # last bit at the receiver
+    range_m: float | None
+    travel_s: float
+    power_db: float | None       # received level, dB re uPa (SNR chain on)
+    snr_db: float | None
+    frame: bytes
+    airtime_s: float
+    fate: str | None = None      # a drop already decided at transmit (the frame still radiates)
+
+
+def sound_speed_mps(cfg, depth_m: float) -> float:
+    ss = cfg.sound_speed
+    if ss.model == "constant":
+        return ss.c_mps
+    depth = max(0.0, depth_m)
+    if ss.model == "mackenzie":
+        return physics.mackenzie_mps(ss.temperature_c, ss.salinity_psu, depth)
+    return physics.teos10_mps(ss.temperature_c, ss.salinity_psu, depth, ss.latitude_deg)
+
+
+def tdma_slot_s(cfg: ChannelCfg, payload_bytes: int = COORD_FRAME_BYTES) -> float:
+    """The TDMA slot: airtime + max propagation + guard (or ``mac.slot_s`` when set)."""
+    if cfg.mac.slot_s is not None:
+        return cfg.mac.slot_s
+    modem = resolve_modem(cfg.modem, cfg.modem_params)
+    reach = cfg.mac.max_range_m or cfg.max_range_m or DEFAULT_TDMA_RANGE_M
+    c = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else 1450.0  # slowest water
+    from shoal.modems import airtime_s
+
+    return airtime_s(modem, payload_bytes) + reach / c + cfg.mac.guard_s
+
+
 class AcousticChannel:
     def __init__(self, cfg: ChannelCfg, hears: dict[str, list[str]], seed: int) -> None:
-        self.cfg = cfg
         self.seed = seed
-        self.latency_ns = s_to_ns(cfg.latency_s)
         self._receivers: dict[str, list[str]] = {}
+        self._queue: list[tuple[int, int, _Reception]] = []
+        self._order = 0
+        self._keys: dict[tuple[str, str, str], int] = {}
+        self._ge_state: dict[tuple[str, str], tuple[bool, int]] = {}   # link -> (bad?, at ns)
+        self._tx_busy_until: dict[str, int] = {}
+        self._tx_intervals: dict[str, list[tuple[int, int]]] = {}     # for half-duplex
+        self._energy: dict[str, list[_Reception]] = {}                # arrivals per receiver
+        self.stats = ChannelStats()
+        self.configure(cfg)
         self.set_topology(hears)
+
+    # -- configuration ----------------------------------------------------------------
+    def configure(self, cfg: ChannelCfg) -> None:
+        """(Re)configure the channel; frames already in flight keep their fates."""
+        self.cfg = cfg
+        self.modem = resolve_modem(cfg.modem, cfg.modem_params)
+        self.latency_ns = s_to_ns(cfg.latency_s)
+        self.max_range_m = cfg.max_range_m
         o = cfg.outage
         if o is not None and o.down_fraction > 0:
             self._period_ns = s_to_ns(o.period_s)
             self._up_ns = s_to_ns(o.period_s * (1.0 - o.down_fraction))
             self._phase_ns = s_to_ns(o.phase_s)
+            self._outage_links = None if o.links is None else {tuple(link) for link in o.links}
         else:
             self._period_ns = 0
+        self._windows = [(s_to_ns(w.start_s), s_to_ns(w.end_s),
+                          None if w.links is None else {tuple(link) for link in w.links})
+                         for w in cfg.outage_windows]
         self._p_loss = cfg.bernoulli.p
-        self._link_keys: dict[tuple[str, str], int] = {}
-        self._queue: list[tuple[int, int, m.AcommsRx]] = []
-        self._order = 0
-        self.stats = ChannelStats()
+        self._burst = cfg.burst
+        self._snr = cfg.snr
+        md = self.modem
+        if self._snr is not None:
+            self._noise_db = physics.noise_level_db(md["center_khz"], md["bandwidth_khz"] * 1e3,
+                                                    self._snr.shipping, self._snr.wind_mps)
+            self._alpha = physics.thorp_db_per_km(md["center_khz"]) / 1000.0
+            self._ebn0_offset = 10 * math.log10(md["bandwidth_khz"] * 1e3 / md["bitrate_bps"]) if \
+                math.isfinite(md["bitrate_bps"]) else 0.0
+        self._tdma = cfg.mac.kind == "tdma"
+        if self._tdma:
+            self.slot_ns = s_to_ns(tdma_slot_s(cfg))
+        self._needs_arrival_check = cfg.collisions != "none" or cfg.half_duplex
+        self._ir_m = cfg.interference_range_m
+        self._c_const = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else None
 
     def set_topology(self, hears: dict[str, list[str]]) -> None:
         """``hears[dst]`` lists the senders ``dst`` receives from."""
@@ -63,74 +149,204 @@ class AcousticChannel:
             for src in hears[dst]:
                 receivers.setdefault(src, []).append(dst)
         self._receivers = receivers
+        self._slot_order = sorted(set(hears) | set(receivers))
 
     def receivers_of(self, src: str) -> list[str]:
         return list(self._receivers.get(src, ()))
 
+    @property
+    def cycle_ns(self) -> int:
+        return self.slot_ns * max(1, len(self._slot_order)) if self._tdma else 0
+
+    # -- loss processes -------------------------------------------------------------
     def link_up(self, src: str, dst: str, t_ns: int) -> bool:
-        if not self._period_ns:
-            return True
-        return (t_ns - self._phase_ns) % self._period_ns < self._up_ns
+        if self._period_ns and (self._outage_links is None or (src, dst) in self._outage_links):
+            if (t_ns - self._phase_ns) % self._period_ns >= self._up_ns:
+                return False
+        for start, end, links in self._windows:
+            if start <= t_ns < end and (links is None or (src, dst) in links):
+                return False
+        return True
 
     def _draw(self, stream: str, src: str, dst: str, seq: int) -> float:
-        key = self._link_keys.get((src, dst, stream))
+        key = self._keys.get((stream, src, dst))
         if key is None:
-            key = self._link_keys[(src, dst, stream)] = name_key(stream, src, dst)
+            key = self._keys[(stream, src, dst)] = name_key(stream, src, dst)
         return uniform(self.seed, key, seq)
+
+    def _burst_loss(self, src: str, dst: str, seq: int, t_ns: int) -> bool:
+        b = self._burst
+        bad, at = self._ge_state.get((src, dst), (None, t_ns))
+        u = self._draw("ge_state", src, dst, seq)
+        if bad is None:      # first frame on the link: the steady state
+            bad = u < b.p_gb_per_s / (b.p_gb_per_s + b.p_bg_per_s)
+        else:
+            dt = max(0, t_ns - at) * 1e-9
+            stay = (physics.ge_stay_bad if bad else physics.ge_stay_good)(b.p_gb_per_s, b.p_bg_per_s, dt)
+            if u >= stay:
+                bad = not bad
+        self._ge_state[(src, dst)] = (bad, t_ns)
+        return self._draw("ge_loss", src, dst, seq) < (b.loss_bad if bad else b.loss_good)
+
+    def _per(self, snr_db: float, n_bytes: int) -> float:
+        ebn0 = snr_db + self._ebn0_offset
+        return physics.per(physics.ber(ebn0, self.modem["modulation"]), n_bytes)
+
+    # -- MAC ----------------------------------------------------------------------------
+    def _start_time(self, src: str, t_tx: int) -> int | None:
+        """When the modem starts transmitting, or None when it refuses the frame."""
+        busy = self._tx_busy_until.get(src, -1)
+        if busy > t_tx:          # on air, or a frame already waits for its slot: refuse
+            return None
+        if not self._tdma:
+            return t_tx
+        try:
+            index = self._slot_order.index(src)
+        except ValueError:
+            self._slot_order.append(src)
+            index = len(self._slot_order) - 1
+        cycle, offset = self.cycle_ns, index * self.slot_ns
+        earliest = max(t_tx, busy)
+        k = -(-(earliest - offset) // cycle)
+        return k * cycle + offset
+
+    # -- submit / due -------------------------------------------------------------------
+    def _drop(self, src, dst, seq, t_tx, reason, rng=None, snr=None, t_start=None) -> m.ChannelEvent:
+        self.stats.dropped[reason] += 1
+        return m.ChannelEvent(t_ns=t_tx, src=src, dst=dst, seq=seq, t_tx_ns=t_tx, fate="dropped",
+                              reason=reason, range_m=rng, snr_db=snr, t_start_ns=t_start)
 
     def submit(
         self, src: str, seq: int, t_tx_ns: int, frame: bytes,
         positions: dict[str, Vec3] | None = None,
     ) -> list[m.ChannelEvent]:
-        """Decide the fate of ``frame`` at each receiver.
+        """Decide what can be decided at transmit; queue the rest for ``due``.
 
-        Drops are returned now (their fate is final at transmit); deliveries are
-        queued and come out of ``due`` at their arrival time.
+        Returns the drops decided now (their fate is final at transmit).
         """
-        events: list[m.ChannelEvent] = []
         self.stats.frames += 1
+        receivers = self._receivers.get(src, ())
+        md = self.modem
+        if len(frame) > md["max_frame_bytes"]:
+            return [self._drop(src, dst, seq, t_tx_ns, "too_long") for dst in receivers]
+        t_start = self._start_time(src, t_tx_ns)
+        if t_start is None:
+            return [self._drop(src, dst, seq, t_tx_ns, "modem_busy") for dst in receivers]
+        rate = md["bitrate_bps"]
+        air_s = md["preamble_s"] + (8 * (md["header_bytes"] + len(frame)) / rate if math.isfinite(rate) else 0.0)
+        air_ns = s_to_ns(air_s)
+        self._tx_busy_until[src] = t_start + air_ns
+        if self.cfg.half_duplex:
+            self._tx_intervals.setdefault(src, []).append((t_start, t_start + air_ns))
         src_pos = positions.get(src) if positions else None
-        for dst in self._receivers.get(src, ()):
+        events: list[m.ChannelEvent] = []
+        snr_cfg = self._snr
+        for dst in receivers:
             dst_pos = positions.get(dst) if positions else None
-            rng_m = math.dist(src_pos, dst_pos) if src_pos and dst_pos else None
+            rng = math.dist(src_pos, dst_pos) if src_pos and dst_pos else None
+            if rng is not None and self.max_range_m is not None and rng > self.max_range_m:
+                events.append(self._drop(src, dst, seq, t_tx_ns, "out_of_range", rng, t_start=t_start))
+                continue
+            if not self.link_up(src, dst, t_start):
+                events.append(self._drop(src, dst, seq, t_tx_ns, "outage", rng, t_start=t_start))
+                continue
+            power = snr = None
+            if snr_cfg is not None and rng is not None:
+                r = max(rng, 1.0)
+                power = md["source_level_db"] - (snr_cfg.spreading_k * 10.0 * math.log10(r) + self._alpha * r)
+                snr = power - self._noise_db
             reason = None
-            if not self.link_up(src, dst, t_tx_ns):
-                reason = "outage"
-            elif self._p_loss > 0.0 and self._draw("bernoulli", src, dst, seq) < self._p_loss:
+            if self._p_loss > 0.0 and self._draw("bernoulli", src, dst, seq) < self._p_loss:
                 reason = "bernoulli"
+            elif self._burst is not None and self._burst_loss(src, dst, seq, t_start):
+                reason = "burst"
+            elif snr is not None and self.cfg.collisions != "sinr" and \
+                    self._draw("bit_errors", src, dst, seq) < self._per(snr, md["header_bytes"] + len(frame)):
+                reason = "bit_errors"
+            if rng is None or not self.cfg.propagation:
+                travel_s = 0.0
+            else:
+                c = self._c_const or sound_speed_mps(self.cfg, 0.5 * (src_pos[2] + dst_pos[2]))
+                travel_s = rng / c
+            t_arr = t_start + self.latency_ns + s_to_ns(travel_s + air_s)
+            rec = _Reception(src, dst, seq, t_tx_ns, t_start, t_arr - air_ns, t_arr, rng, travel_s,
+                             power, snr, frame, air_s, reason)
+            if self._needs_arrival_check:
+                self._energy.setdefault(dst, []).append(rec)
             if reason is not None:
                 self.stats.dropped[reason] += 1
-                events.append(
-                    m.ChannelEvent(
-                        t_ns=t_tx_ns, src=src, dst=dst, seq=seq, t_tx_ns=t_tx_ns,
-                        fate="dropped", reason=reason, range_m=rng_m,
-                    )
-                )
+                events.append(m.ChannelEvent(t_ns=t_tx_ns, src=src, dst=dst, seq=seq, t_tx_ns=t_tx_ns,
+                                             fate="dropped", reason=reason, range_m=rng, snr_db=snr,
+                                             t_start_ns=t_start, airtime_s=air_s))
                 continue
-            t_rx = t_tx_ns + self.latency_ns
-            rx = m.AcommsRx(
-                t_ns=t_rx, vehicle_id=dst, src=src, seq=seq, t_tx_ns=t_tx_ns,
-                travel_s=(t_rx - t_tx_ns) * 1e-9, range_m=rng_m,
-                frame=frame,
-            )
-            heapq.heappush(self._queue, (t_rx, self._order, rx))
+            heapq.heappush(self._queue, (t_arr, self._order, rec))
             self._order += 1
         return events
 
+    def safe_release_ns(self, now_ns: int, wanted_ns: int) -> int:
+        """How far ahead deliveries may be released. With collisions or half-duplex a
+        fate depends on frames not sent yet; frames sent after ``now`` arrive no earlier
+        than ``now + latency``, so deliveries up to there are final."""
+        return min(wanted_ns, now_ns + self.latency_ns) if self._needs_arrival_check else wanted_ns
+
+    def _arrival_fate(self, rec: _Reception) -> str | None:
+        if self.cfg.half_duplex:
+            for a, b in self._tx_intervals.get(rec.dst, ()):
+                if a < rec.t_arrival_ns and b > rec.t_begin_ns:
+                    return "half_duplex"
+        mode = self.cfg.collisions
+        if mode == "none":
+            return None
+        interferers = [o for o in self._energy.get(rec.dst, ()) if o is not rec and o.src != rec.src
+                       and o.t_begin_ns < rec.t_arrival_ns and o.t_arrival_ns > rec.t_begin_ns
+                       and (self._ir_m is None or o.range_m is None or o.range_m <= self._ir_m)]
+        if mode == "drop":
+            return "collision" if interferers else None
+        # sinr: interferers' received power added to the noise
+        noise_lin = 10 ** (self._noise_db / 10)
+        i_lin = sum(10 ** (o.power_db / 10) for o in interferers if o.power_db is not None)
+        if rec.power_db is None:
+            return "collision" if interferers else None
+        sinr = rec.power_db - 10 * math.log10(noise_lin + i_lin)
+        if self._draw("bit_errors", rec.src, rec.dst, rec.seq) < self._per(
+                sinr, self.modem["header_bytes"] + len(rec.frame)):
+            return "collision" if interferers else "bit_errors"
+        return None
+
     def due(self, t_ns: int) -> list[tuple[m.AcommsRx, m.ChannelEvent]]:
-        """Deliveries whose arrival time is at or before ``t_ns``, in arrival order."""
+        """Deliveries whose arrival time is at or before ``t_ns``, in arrival order
+        (arrival-time drops come out as events with ``rx`` None)."""
         out = []
         q = self._queue
         while q and q[0][0] <= t_ns:
-            _, _, rx = heapq.heappop(q)
+            _, _, rec = heapq.heappop(q)
+            reason = self._arrival_fate(rec) if self._needs_arrival_check else None
+            common = dict(src=rec.src, dst=rec.dst, seq=rec.seq, t_tx_ns=rec.t_tx_ns, range_m=rec.range_m,
+                          snr_db=rec.snr_db, t_start_ns=rec.t_start_ns, airtime_s=rec.airtime_s)
+            if reason is not None:
+                self.stats.dropped[reason] += 1
+                out.append((None, m.ChannelEvent(t_ns=rec.t_arrival_ns, fate="dropped", reason=reason,
+                                                 **common)))
+                continue
             self.stats.delivered += 1
-            ev = m.ChannelEvent(
-                t_ns=rx.t_ns, src=rx.src, dst=rx.vehicle_id, seq=rx.seq, t_tx_ns=rx.t_tx_ns,
-                fate="delivered", t_rx_ns=rx.t_ns,
-                range_m=rx.range_m,
-            )
-            out.append((rx, ev))
+            rx = m.AcommsRx(t_ns=rec.t_arrival_ns, vehicle_id=rec.dst, src=rec.src, seq=rec.seq,
+                            t_tx_ns=rec.t_tx_ns, travel_s=rec.travel_s, range_m=rec.range_m,
+                            frame=rec.frame, snr_db=rec.snr_db)
+            out.append((rx, m.ChannelEvent(t_ns=rec.t_arrival_ns, fate="delivered",
+                                           t_rx_ns=rec.t_arrival_ns, **common)))
+        if self._needs_arrival_check and out:
+            self._prune(t_ns)
         return out
+
+    def _prune(self, t_ns: int) -> None:
+        """Forget arrivals and transmissions that can no longer overlap anything pending."""
+        horizon = (q[0][2].t_begin_ns if (q := self._queue) else t_ns) - s_to_ns(60.0)
+        for dst, recs in self._energy.items():
+            if recs and recs[0].t_arrival_ns < horizon:
+                self._energy[dst] = [r for r in recs if r.t_arrival_ns >= horizon]
+        for src, iv in self._tx_intervals.items():
+            if iv and iv[0][1] < horizon:
+                self._tx_intervals[src] = [x for x in iv if x[1] >= horizon]
 
     def next_due_ns(self) -> int | None:
         return self._queue[0][0] if self._queue else None

@@ -159,8 +159,10 @@ class NetemNode:
                 continue
             for ev in self.channel.submit(vid, frame.seq, tx.t_ns, tx.frame, positions):
                 publish(events_key, m.encode(ev))
-        for rx, ev in self.channel.due(t_ns if release_ns is None else release_ns):
-            publish(self.keys.rx(rx.vehicle_id), m.encode(rx))
+        release = t_ns if release_ns is None else self.channel.safe_release_ns(t_ns, release_ns)
+        for rx, ev in self.channel.due(release):
+            if rx is not None:
+                publish(self.keys.rx(rx.vehicle_id), m.encode(rx))
             publish(events_key, m.encode(ev))
 
     def next_due_ns(self) -> int | None:

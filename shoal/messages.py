@@ -65,9 +65,10 @@ class AcommsRx(Message, tag="acomms_rx/1"):
     src: VehicleId
     seq: NonNegInt
     t_tx_ns: NonNegInt
-    travel_s: Finite
-    range_m: Finite | None           # slant range at transmit, when geometry is known
+    travel_s: Finite                 # one-way propagation time, range / c
+    range_m: Finite | None           # slant range, when geometry is known
     frame: bytes
+    snr_db: Finite | None = None     # when the SNR chain is modelled
 
 
 Fate = Literal["delivered", "dropped"]
@@ -89,6 +90,9 @@ class ChannelEvent(Message, tag="channel_event/1"):
     reason: str | None = None        # set for drops: "outage", "bernoulli", ...
     t_rx_ns: int | None = None       # set for deliveries
     range_m: Finite | None = None
+    snr_db: Finite | None = None
+    t_start_ns: int | None = None    # when the modem started transmitting (after the MAC)
+    airtime_s: Finite | None = None
 
 
 class Membership(Message, tag="membership/1"):

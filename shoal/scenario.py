@@ -70,22 +70,83 @@ class CoordinationCfg(_Cfg):
         return self.stale_after_s if self.stale_after_s is not None else 1.5 * self.broadcast_period_s
 
 
+Link = tuple[VehicleId, VehicleId]      # directed (src, dst)
+
+
 class OutageCfg(_Cfg):
-    """Periodic, fleet-wide link failures: up first, then down for ``down_fraction``."""
+    """Periodic link failures: up first, then down for ``down_fraction`` of every period.
+    Fleet-wide unless ``links`` lists the directed links it applies to."""
 
     period_s: PosFloat
     down_fraction: Fraction
     phase_s: float = 0.0
+    links: list[Link] | None = None
+
+
+class OutageWindowCfg(_Cfg, kw_only=True):
+    """An explicit outage: links down from ``start_s`` to ``end_s``."""
+
+    start_s: float
+    end_s: float
+    links: list[Link] | None = None
 
 
 class BernoulliCfg(_Cfg):
     p: Fraction = 0.0
 
 
+class BurstCfg(_Cfg, kw_only=True):
+    """Gilbert-Elliott loss per directed link, with transition *rates* in time (1/s):
+    mean bad spell 1/p_bg_per_s, steady-state bad fraction p_gb / (p_gb + p_bg)."""
+
+    p_gb_per_s: NonNegFloat
+    p_bg_per_s: PosFloat
+    loss_good: Fraction = 0.0
+    loss_bad: Fraction = 1.0
+
+
+class SnrCfg(_Cfg):
+    """The SNR -> BER -> PER chain: spreading exponent, shipping activity, wind."""
+
+    spreading_k: Annotated[float, msgspec.Meta(ge=1.0, le=2.0)] = 1.5
+    shipping: Fraction = 0.5
+    wind_mps: NonNegFloat = 0.0
+
+
+class SoundSpeedCfg(_Cfg):
+    model: Literal["constant", "mackenzie", "teos10"] = "constant"
+    c_mps: Annotated[float, msgspec.Meta(ge=1300, le=1700)] = 1500.0
+    temperature_c: Annotated[float, msgspec.Meta(ge=-2, le=40)] = 10.0
+    salinity_psu: Annotated[float, msgspec.Meta(ge=0, le=45)] = 35.0
+    latitude_deg: Annotated[float, msgspec.Meta(ge=-90, le=90)] = 0.0
+
+
+class MacCfg(_Cfg):
+    """``aloha``: transmit when due. ``tdma``: each vehicle its own slot, in id order;
+    ``slot_s`` defaults to airtime + max propagation (``max_range_m``) + ``guard_s``."""
+
+    kind: Literal["aloha", "tdma"] = "aloha"
+    slot_s: PosFloat | None = None
+    guard_s: NonNegFloat = 0.1
+    max_range_m: PosFloat | None = None
+
+
 class ChannelCfg(_Cfg):
     latency_s: NonNegFloat = 0.0
+    modem: str = "ideal"
+    modem_params: dict[str, float | str] = {}
+    propagation: bool = True         # add range / c to every delay (off: the seed paper's abstraction)
+    sound_speed: SoundSpeedCfg = SoundSpeedCfg()
+    max_range_m: PosFloat | None = None
     outage: OutageCfg | None = None
+    outage_windows: list[OutageWindowCfg] = []
     bernoulli: BernoulliCfg = BernoulliCfg()
+    burst: BurstCfg | None = None
+    snr: SnrCfg | None = None
+    collisions: Literal["none", "drop", "sinr"] = "none"
+    interference_range_m: PosFloat | None = None
+    half_duplex: bool = False
+    mac: MacCfg = MacCfg()
 
 
 class PathFollowingCfg(_Cfg):
@@ -389,5 +450,40 @@ def _validate(scn: Scenario, external: set[str] = frozenset()) -> None:
         raise ScenarioError("clock.dt_s", "must not exceed clock.duration_s")
     if 1.0 / c.nav_rate_hz < c.dt_s * (1 - 1e-9):
         raise ScenarioError("clock.nav_rate_hz", "nav period must be at least one step (dt_s)")
-    if scn.channel.outage is not None and scn.channel.outage.down_fraction >= 1.0:
+    ch = scn.channel
+    if ch.outage is not None and ch.outage.down_fraction >= 1.0:
         raise ScenarioError("channel.outage.down_fraction", "must be below 1 (1 means never up)")
+    resolve_modem(ch.modem, ch.modem_params)
+    for i, w in enumerate(ch.outage_windows):
+        if w.end_s <= w.start_s:
+            raise ScenarioError(f"channel.outage_windows[{i}].end_s", "must be after start_s")
+    if ch.collisions == "sinr" and ch.snr is None:
+        raise ScenarioError("channel.collisions", "'sinr' needs the [channel.snr] chain")
+
+
+MODEM_KEYS = {"bitrate_bps": float, "max_frame_bytes": int, "preamble_s": float, "header_bytes": int,
+              "center_khz": float, "bandwidth_khz": float, "source_level_db": float, "modulation": str}
+MODULATIONS = ("bpsk", "bfsk", "bpsk-rayleigh")
+
+
+def resolve_modem(name: str, overrides: dict[str, Any]) -> dict[str, Any]:
+    """A modem preset with ``channel.modem_params`` applied, checked."""
+    from shoal.modems import PRESETS
+
+    if name not in PRESETS:
+        raise ScenarioError("channel.modem", f"unknown modem {name!r}; known: {', '.join(PRESETS)}")
+    modem = dict(PRESETS[name])
+    for key, value in overrides.items():
+        kind = MODEM_KEYS.get(key)
+        where = f"channel.modem_params.{key}"
+        if kind is None:
+            raise ScenarioError(where, f"unknown modem parameter; known: {', '.join(MODEM_KEYS)}")
+        if kind is str:
+            if value not in MODULATIONS:
+                raise ScenarioError(where, f"must be one of {', '.join(MODULATIONS)}")
+        elif isinstance(value, str | bool) or not (value >= 0 if key in ("preamble_s", "header_bytes")
+                                                     else value > 0) or (kind is int and value != int(value)):
+            bound = ">= 0" if key in ("preamble_s", "header_bytes") else "> 0"
+            raise ScenarioError(where, f"expected a {'whole ' if kind is int else ''}number {bound}")
+        modem[key] = kind(value) if kind is not str else value
+    return modem

@@ -10,6 +10,7 @@ import pytest
 from netem.channel import AcousticChannel
 from netem.rng import name_key, uniform
 from shoal import scenario as sc
+from shoal.clock import s_to_ns
 from shoal.frame import CoordFrame, encode_frame
 
 HEARS = {"auv1": ["auv2"], "auv2": ["auv1", "auv3"], "auv3": ["auv2"]}
@@ -76,14 +77,16 @@ def test_delivery_is_exactly_latency_later_and_carries_the_frame():
     assert [(rx.vehicle_id, rx.t_ns, rx.frame) for rx, _ in out] == [
         ("auv1", 8 * S, data), ("auv3", 8 * S, data)]
     assert all(ev.t_rx_ns - ev.t_tx_ns == 5 * S for _, ev in out)
-    assert all(rx.travel_s == pytest.approx(5.0) for rx, _ in out)
+    assert all(rx.travel_s == 0.0 for rx, _ in out)          # no geometry: no propagation
 
 
 def test_range_is_reported_when_geometry_is_known():
     ch = AcousticChannel(paper_cfg(outage=None, latency_s=0.0), HEARS, seed=1)
     ch.submit("auv1", 0, 0, frame("auv1", 0, 0), {"auv1": (0.0, 0.0, 0.0), "auv2": (3.0, 4.0, 12.0)})
-    (rx, ev), = ch.due(0)
+    (rx, ev), = ch.due(S)
     assert rx.range_m == pytest.approx(13.0) and ev.range_m == pytest.approx(13.0)
+    assert rx.travel_s == pytest.approx(13.0 / 1500.0)
+    assert rx.t_ns == s_to_ns(13.0 / 1500.0)
 
 
 def test_bernoulli_rate_within_binomial_error():
@@ -105,8 +108,14 @@ def test_fates_do_not_depend_on_submission_order():
         return out
 
     order = [(src, k) for k in range(300) for src in ("auv1", "auv2", "auv3")]
-    shuffled = order[:]
-    random.Random(1).shuffle(shuffled)
+    # the network may interleave senders any way it likes, but keeps each sender's order
+    rnd = random.Random(1)
+    queues = {src: [x for x in order if x[0] == src] for src in ("auv1", "auv2", "auv3")}
+    shuffled = []
+    while any(queues.values()):
+        src = rnd.choice([s for s, q in queues.items() if q])
+        shuffled.append(queues[src].pop(0))
+    assert shuffled != order
     assert fates(order) == fates(shuffled)
     assert len(fates(order)) > 100
 
