@@ -16,7 +16,8 @@ Fates decided at transmit, in this order (the first that applies names the drop)
 still on air or already has a frame waiting for its slot: refused, not queued),
 ``out_of_range``, ``outage`` (periodic and explicit windows, fleet-wide or per link),
 ``bernoulli``, ``burst`` (Gilbert-Elliott per directed link, rates in time),
-``bit_errors`` (SNR -> BER -> PER). Fates decided at arrival, once every frame that
+``bit_errors`` (SNR -> BER -> PER). With TDMA a frame still waiting for its slot when
+a newer one comes is ``superseded`` (reported at its would-be arrival). Fates decided at arrival, once every frame that
 could overlap it has been submitted: ``half_duplex`` (the receiver was transmitting),
 ``collision`` (another arrival overlapped at the receiver, within interference range:
 both lost in ``drop`` mode; in ``sinr`` mode the interferers' received power is added
@@ -101,6 +102,7 @@ class AcousticChannel:
         self._keys: dict[tuple[str, str, str], int] = {}
         self._ge_state: dict[tuple[str, str], tuple[bool, int]] = {}   # link -> (bad?, at ns)
         self._tx_busy_until: dict[str, int] = {}
+        self._waiting: dict[str, tuple[int, list[_Reception]]] = {}   # TDMA: frame awaiting its slot
         self._tx_intervals: dict[str, list[tuple[int, int]]] = {}     # for half-duplex
         self._energy: dict[str, list[_Reception]] = {}                # arrivals per receiver
         self.stats = ChannelStats()
@@ -112,6 +114,7 @@ class AcousticChannel:
         """(Re)configure the channel; frames already in flight keep their fates."""
         self.cfg = cfg
         self.modem = resolve_modem(cfg.modem, cfg.modem_params)
+        self._airtime: dict[int, tuple[float, int]] = {}
         self.latency_ns = s_to_ns(cfg.latency_s)
         self.max_range_m = cfg.max_range_m
         o = cfg.outage
@@ -160,9 +163,9 @@ class AcousticChannel:
 
     # -- loss processes -------------------------------------------------------------
     def link_up(self, src: str, dst: str, t_ns: int) -> bool:
-        if self._period_ns and (self._outage_links is None or (src, dst) in self._outage_links):
-            if (t_ns - self._phase_ns) % self._period_ns >= self._up_ns:
-                return False
+        if (self._period_ns and (self._outage_links is None or (src, dst) in self._outage_links)
+                and (t_ns - self._phase_ns) % self._period_ns >= self._up_ns):
+            return False
         for start, end, links in self._windows:
             if start <= t_ns < end and (links is None or (src, dst) in links):
                 return False
@@ -194,12 +197,22 @@ class AcousticChannel:
 
     # -- MAC ----------------------------------------------------------------------------
     def _start_time(self, src: str, t_tx: int) -> int | None:
-        """When the modem starts transmitting, or None when it refuses the frame."""
+        """When the modem starts transmitting, or None when it refuses the frame.
+
+        ALOHA: at once, unless the modem is still on air (refused: ``modem_busy``).
+        TDMA: at the sender's next slot once the modem is free; a frame still waiting
+        for its slot is superseded by the newer one (fresher gamma), which takes it.
+        """
+        waiting = self._waiting.get(src)
+        if waiting is not None and waiting[0] > t_tx:
+            t_start, recs = waiting
+            for rec in recs:
+                rec.fate = "superseded"
+            self._waiting.pop(src)
+            return t_start
         busy = self._tx_busy_until.get(src, -1)
-        if busy > t_tx:          # on air, or a frame already waits for its slot: refuse
-            return None
         if not self._tdma:
-            return t_tx
+            return None if busy > t_tx else t_tx
         try:
             index = self._slot_order.index(src)
         except ValueError:
@@ -232,14 +245,21 @@ class AcousticChannel:
         t_start = self._start_time(src, t_tx_ns)
         if t_start is None:
             return [self._drop(src, dst, seq, t_tx_ns, "modem_busy") for dst in receivers]
-        rate = md["bitrate_bps"]
-        air_s = md["preamble_s"] + (8 * (md["header_bytes"] + len(frame)) / rate if math.isfinite(rate) else 0.0)
-        air_ns = s_to_ns(air_s)
+        air = self._airtime.get(len(frame))
+        if air is None:
+            rate = md["bitrate_bps"]
+            bits = 8 * (md["header_bytes"] + len(frame))
+            air_s = md["preamble_s"] + (bits / rate if math.isfinite(rate) else 0.0)
+            air = self._airtime[len(frame)] = (air_s, s_to_ns(air_s))
+        air_s, air_ns = air
         self._tx_busy_until[src] = t_start + air_ns
         if self.cfg.half_duplex:
             self._tx_intervals.setdefault(src, []).append((t_start, t_start + air_ns))
         src_pos = positions.get(src) if positions else None
         events: list[m.ChannelEvent] = []
+        waiting: list[_Reception] = []
+        if self._tdma and t_start > t_tx_ns:
+            self._waiting[src] = (t_start, waiting)
         snr_cfg = self._snr
         for dst in receivers:
             dst_pos = positions.get(dst) if positions else None
@@ -273,6 +293,8 @@ class AcousticChannel:
                              power, snr, frame, air_s, reason)
             if self._needs_arrival_check:
                 self._energy.setdefault(dst, []).append(rec)
+            if reason is None:
+                waiting.append(rec)
             if reason is not None:
                 self.stats.dropped[reason] += 1
                 events.append(m.ChannelEvent(t_ns=t_tx_ns, src=src, dst=dst, seq=seq, t_tx_ns=t_tx_ns,
@@ -298,6 +320,7 @@ class AcousticChannel:
         if mode == "none":
             return None
         interferers = [o for o in self._energy.get(rec.dst, ()) if o is not rec and o.src != rec.src
+                       and o.fate != "superseded"
                        and o.t_begin_ns < rec.t_arrival_ns and o.t_arrival_ns > rec.t_begin_ns
                        and (self._ir_m is None or o.range_m is None or o.range_m <= self._ir_m)]
         if mode == "drop":
@@ -320,7 +343,10 @@ class AcousticChannel:
         q = self._queue
         while q and q[0][0] <= t_ns:
             _, _, rec = heapq.heappop(q)
-            reason = self._arrival_fate(rec) if self._needs_arrival_check else None
+            if rec.fate == "superseded":
+                reason = "superseded"
+            else:
+                reason = self._arrival_fate(rec) if self._needs_arrival_check else None
             common = dict(src=rec.src, dst=rec.dst, seq=rec.seq, t_tx_ns=rec.t_tx_ns, range_m=rec.range_m,
                           snr_db=rec.snr_db, t_start_ns=rec.t_start_ns, airtime_s=rec.airtime_s)
             if reason is not None:

@@ -265,6 +265,17 @@ class Scenario(_Cfg, kw_only=True):
         return [v.id for v in self.vehicle]
 
 
+def msgspec_convert_channel(raw: dict[str, Any]) -> ChannelCfg:
+    """A ``[channel]`` table alone, validated like a scenario's (for tools and tests)."""
+    try:
+        cfg = msgspec.convert(raw, ChannelCfg)
+    except msgspec.ValidationError as exc:
+        raise _translate(exc, prefix="channel") from None
+    _check_finite(cfg, "channel")
+    resolve_modem(cfg.modem, cfg.modem_params)
+    return cfg
+
+
 def resolve_params(model: str, overrides: dict[str, Any], key: str = "vehicle") -> VehicleParams:
     if model not in PRESETS:
         raise ScenarioError(f"{key}.model", f"unknown preset {model!r}; known: {', '.join(PRESETS)}")

@@ -1,0 +1,171 @@
+"""The acoustic channel against reference numbers and classic results (ACOUSTICS.md)."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+
+from netem import physics as P
+from netem.channel import AcousticChannel, tdma_slot_s
+from shoal import scenario as sc
+from shoal.frame import CoordFrame, encode_frame
+from shoal.modems import PRESETS, airtime_s
+
+S = 1_000_000_000
+
+
+def test_thorp_at_10_khz():
+    assert P.thorp_db_per_km(10.0) == pytest.approx(1.19, abs=0.005)
+
+
+def test_mackenzie_reference_value():
+    assert P.mackenzie_mps(27.0, 35.0, 10.0) == pytest.approx(1539.1, abs=0.05)
+
+
+def test_bpsk_ber_at_9_6_db():
+    assert P.ber(9.6, "bpsk") == pytest.approx(1e-5, rel=0.05)
+
+
+def test_ber_curves_are_ordered():
+    for ebn0 in (0.0, 5.0, 10.0):
+        assert P.ber(ebn0, "bpsk") < P.ber(ebn0, "bfsk")             # coherent beats non-coherent
+        assert P.ber(ebn0, "bpsk") < P.ber(ebn0, "bpsk-rayleigh")     # fading costs
+    assert P.per(1e-3, 32) == pytest.approx(1 - (1 - 1e-3) ** 256)
+
+
+def test_fsk_frame_airtime():
+    assert airtime_s(PRESETS["micromodem-fsk"], 32) >= 3.2
+    assert 8 * 32 / 80 == 3.2
+
+
+def test_transmission_loss_and_noise_are_in_db_and_sum_powers():
+    assert P.transmission_loss_db(1000.0, 10.0, 1.5) == pytest.approx(45.0 + 1.187, abs=0.01)
+    n = P.noise_psd_db(10.0)
+    parts = [17 - 30, 40 + 26 - 60 * math.log10(10.03), 50 + 20 - 40 * math.log10(10.4), -15 + 20]
+    assert n == pytest.approx(10 * math.log10(sum(10 ** (x / 10) for x in parts)))
+    assert n > max(parts)                                   # a power sum exceeds each part
+
+
+def channel(raw_channel: dict, hears, seed=1) -> AcousticChannel:
+    return AcousticChannel(sc.msgspec_convert_channel(raw_channel), hears, seed)
+
+
+def frame(src, seq, t):
+    return encode_frame(CoordFrame(src, seq, t, 1.0))
+
+
+def test_delivered_delay_is_latency_plus_range_over_c_plus_airtime():
+    cfg = {"latency_s": 0.3, "modem": "micromodem-fsk",
+           "sound_speed": {"model": "mackenzie", "temperature_c": 27.0, "salinity_psu": 35.0}}
+    ch = channel(cfg, {"b": ["a"], "c": ["a"]})
+    rnd = random.Random(3)
+    delivered = []
+    for k in range(200):
+        t = k * 10 * S
+        pos = {"a": (0.0, 0.0, 10.0), "b": (rnd.uniform(10, 2000), 0.0, 10.0),
+               "c": (0.0, rnd.uniform(10, 2000), 10.0)}
+        ch.submit("a", k, t, frame("a", k, t), pos)
+        delivered += ch.due(t + 9 * S)
+    assert len(delivered) == 400
+    c = P.mackenzie_mps(27.0, 35.0, 10.0)
+    air = airtime_s(PRESETS["micromodem-fsk"], 31)
+    for rx, ev in delivered:
+        expect = 0.3 + ev.range_m / c + air
+        assert (ev.t_rx_ns - ev.t_tx_ns) * 1e-9 == pytest.approx(expect, abs=2e-9)
+        assert rx.travel_s == pytest.approx(ev.range_m / c)
+
+
+def test_too_long_and_out_of_range():
+    ch = channel({"modem": "micromodem-fsk", "max_range_m": 1000.0}, {"b": ["a"]})
+    assert [e.reason for e in ch.submit("a", 0, 0, b"x" * 33)] == ["too_long"]
+    pos = {"a": (0.0, 0.0, 0.0), "b": (1500.0, 0.0, 0.0)}
+    assert [e.reason for e in ch.submit("a", 1, 10 * S, frame("a", 1, 0), pos)] == ["out_of_range"]
+
+
+def test_modem_refuses_while_on_air():
+    ch = channel({"modem": "micromodem-fsk"}, {"b": ["a"]})
+    assert ch.submit("a", 0, 0, frame("a", 0, 0)) == []
+    assert [e.reason for e in ch.submit("a", 1, 1 * S, frame("a", 1, S))] == ["modem_busy"]
+    assert ch.submit("a", 2, 4 * S, frame("a", 2, 4 * S)) == []
+
+
+def test_per_link_outage_windows():
+    cfg = {"outage_windows": [{"start_s": 10.0, "end_s": 20.0, "links": [["a", "b"]]}]}
+    ch = channel(cfg, {"b": ["a"], "c": ["a"]})
+    assert ch.link_up("a", "b", 5 * S) and not ch.link_up("a", "b", 15 * S)
+    assert ch.link_up("a", "c", 15 * S) and ch.link_up("a", "b", 20 * S)
+
+
+def test_gilbert_elliott_statistics_within_binomial_error():
+    p_gb, p_bg = 0.05, 0.2                    # mean bad spell 5 s, bad fraction 0.2
+    cfg = {"burst": {"p_gb_per_s": p_gb, "p_bg_per_s": p_bg, "loss_good": 0.0, "loss_bad": 1.0}}
+    ch = channel(cfg, {"b": ["a"]}, seed=11)
+    n, dt = 40000, 1.0                        # one frame a second for 40 000 s
+    lost = [bool(ch.submit("a", k, k * S, b"z")) for k in range(n)]
+    frac = sum(lost) / n
+    bad = p_gb / (p_gb + p_bg)
+    # consecutive samples are correlated: the effective sample count is n / (1 + 2 rho/(1-rho))
+    rho = math.exp(-(p_gb + p_bg) * dt)
+    n_eff = n * (1 - rho) / (1 + rho)
+    assert abs(frac - bad) < 4 * math.sqrt(bad * (1 - bad) / n_eff)
+    spells, run = [], 0
+    for x in lost:
+        if x:
+            run += 1
+        elif run:
+            spells.append(run)
+            run = 0
+    mean_spell = sum(spells) / len(spells)     # in samples of 1 s; a geometric spell of mean
+    expect = 1 / (1 - P.ge_stay_bad(p_gb, p_bg, dt))   # 1 / P(leave bad in one sample)
+    assert mean_spell == pytest.approx(expect, rel=4 / math.sqrt(len(spells)))
+    assert expect == pytest.approx(1 / p_bg, rel=0.25)   # ~ 1/r for short sampling steps
+
+
+def hub(n: int) -> dict[str, list[str]]:
+    return {"hub": [f"s{i}" for i in range(n)]}
+
+
+def test_aloha_collides_and_tdma_does_not():
+    positions = {f"s{i}": (100.0 * i, 0.0, 0.0) for i in range(5)} | {"hub": (0.0, 50.0, 0.0)}
+    hears = hub(5) | {f"s{i}": [] for i in range(5)}
+    reasons = {}
+    for mac in ("aloha", "tdma"):
+        ch = channel({"modem": "micromodem-fsk", "collisions": "drop", "mac": {"kind": mac},
+                      "max_range_m": 1000.0}, hears)
+        drops = []
+        for k in range(40):
+            t = k * 30 * S                    # everyone broadcasts at once, every 30 s
+            for i in range(5):
+                drops += ch.submit(f"s{i}", k, t, frame(f"s{i}", k, t), positions)
+            drops += [ev for rx, ev in ch.due(t + 29 * S) if rx is None]
+        drops += [ev for rx, ev in ch.due(10**19) if rx is None]
+        reasons[mac] = {e.reason for e in drops}
+        if mac == "tdma":
+            assert drops == [] and ch.stats.delivered == 200
+            assert ch.slot_ns * 1e-9 == pytest.approx(tdma_slot_s(ch.cfg))
+    assert reasons["aloha"] == {"collision"}
+
+
+def test_aloha_throughput_follows_g_exp_minus_2g():
+    """Pure ALOHA with Poisson traffic from many senders: S = G e^{-2G}."""
+    n_senders, air = 200, airtime_s(PRESETS["micromodem-fsk"], 31)
+    for G in (0.25, 0.5, 1.0):
+        ch = channel({"modem": "micromodem-fsk", "collisions": "drop", "propagation": False}, hub(n_senders))
+        rnd = random.Random(int(G * 100))
+        t, seq, horizon = 0.0, 0, 4000 * air
+        rate = G / air                        # offered frames per second, all senders
+        while t < horizon:
+            t += rnd.expovariate(rate)
+            src = f"s{rnd.randrange(n_senders)}"
+            ch.submit(src, seq, s_ns := int(t * 1e9), frame(src, seq, s_ns))
+            seq += 1
+        out = ch.due(10**19)
+        ok = sum(1 for rx, _ in out if rx is not None)
+        offered = seq - ch.stats.dropped["modem_busy"]
+        G_meas = offered * air / horizon
+        S_meas = ok * air / horizon
+        expect = G_meas * math.exp(-2 * G_meas)
+        sigma = math.sqrt(ok) * air / horizon
+        assert abs(S_meas - expect) < 4 * sigma + 0.01, (G, S_meas, expect)
