@@ -24,6 +24,7 @@ from shoal.clock import s_to_ns
 from shoal.frame import CoordFrame, FrameError, decode_frame, encode_frame
 from shoal.keys import Keys
 from shoal.paths import build_path
+from shoal.rng import name_key, uniform
 from shoal.scenario import Scenario, VehicleCfg
 
 # Nav values are quantised at the source: 1e-6 for metres, m/s, gamma, N; 1e-8 for
@@ -70,9 +71,19 @@ class Vehicle:
         self.gamma = float(cfg.gamma0)
         self.t_ns = 0
         self.seq = 0
-        self._next_tx_ns = 0
+        self.broadcast_offset_ns = s_to_ns(cfg.broadcast_offset_s)
+        self.jitter_ns = s_to_ns(co.broadcast_jitter_s)
+        self._seed, self._jitter_key = scn.seed, name_key("broadcast_jitter", cfg.id)
+        self._slot_ns = self.broadcast_offset_ns       # the broadcast grid point now due
+        self._next_tx_ns = self._slot_ns + self._jitter(0)
         self._next_nav_ns = 0
         self.counters = VehicleCounters()
+
+    def _jitter(self, slot_ns: int) -> int:
+        """Seeded, counter-based: the same for the same vehicle and grid point, in or out of process."""
+        if not self.jitter_ns:
+            return 0
+        return int(uniform(self._seed, self._jitter_key, slot_ns) * self.jitter_ns) // self.dt_ns * self.dt_ns
 
     def start_at(self, t_ns: int) -> None:
         """Begin (or join) at step time ``t_ns`` with the initial state; for live agents
@@ -80,7 +91,9 @@ class Vehicle:
         if t_ns % self.dt_ns:
             raise ValueError(f"start time {t_ns} ns is not a multiple of dt ({self.dt_ns} ns)")
         self.t_ns = t_ns
-        self._next_tx_ns = -(-t_ns // self.broadcast_ns) * self.broadcast_ns
+        off = self.broadcast_offset_ns
+        self._slot_ns = off + max(0, -(-(t_ns - off) // self.broadcast_ns)) * self.broadcast_ns
+        self._next_tx_ns = self._slot_ns + self._jitter(self._slot_ns)
         self._next_nav_ns = -(-t_ns // self.nav_ns) * self.nav_ns
 
     # -- inputs -------------------------------------------------------------------
@@ -119,7 +132,8 @@ class Vehicle:
             frame = encode_frame(CoordFrame(self.id, self.seq, t_ns, gamma))
             out.tx = m.AcommsTx(t_ns=t_ns, vehicle_id=self.id, frame=frame)
             self.seq = (self.seq + 1) & 0xFFFFFFFF
-            self._next_tx_ns += self.broadcast_ns
+            self._slot_ns += self.broadcast_ns
+            self._next_tx_ns = self._slot_ns + self._jitter(self._slot_ns)
             self.counters.frames_sent += 1
         if t_ns >= self._next_nav_ns:
             out.nav = self._nav(t_ns, x, gamma, v_r, e, pd, tau, n_active)

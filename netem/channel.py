@@ -17,8 +17,9 @@ still on air or already has a frame waiting for its slot: refused, not queued),
 ``out_of_range``, ``outage`` (periodic and explicit windows, fleet-wide or per link),
 ``bernoulli``, ``burst`` (Gilbert-Elliott per directed link, rates in time),
 ``bit_errors`` (SNR -> BER -> PER). With TDMA a frame still waiting for its slot when
-a newer one comes is ``superseded`` (reported at its would-be arrival). Fates decided at arrival, once every frame that
-could overlap it has been submitted: ``half_duplex`` (the receiver was transmitting),
+a newer one comes is ``superseded`` (reported at its would-be arrival). Fates decided
+at arrival, once every frame that could overlap it has been submitted: ``half_duplex``
+(the receiver was transmitting),
 ``collision`` (another arrival overlapped at the receiver, within interference range:
 both lost in ``drop`` mode; in ``sinr`` mode the interferers' received power is added
 to the noise and the PER decides).
@@ -36,9 +37,9 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 from netem import physics
-from netem.rng import name_key, uniform
 from shoal import messages as m
 from shoal.clock import s_to_ns
+from shoal.rng import name_key, uniform
 from shoal.scenario import ChannelCfg, resolve_modem
 
 Vec3 = tuple[float, float, float]
@@ -82,7 +83,9 @@ def sound_speed_mps(cfg, depth_m: float) -> float:
 
 
 def tdma_slot_s(cfg: ChannelCfg, payload_bytes: int = COORD_FRAME_BYTES) -> float:
-    """The TDMA slot: airtime + max propagation + guard (or ``mac.slot_s`` when set)."""
+    """The TDMA slot: airtime + latency + max propagation + guard (or ``mac.slot_s``):
+    a reception must end before the next sender's slot begins, or half-duplex modems
+    lose it."""
     if cfg.mac.slot_s is not None:
         return cfg.mac.slot_s
     modem = resolve_modem(cfg.modem, cfg.modem_params)
@@ -90,7 +93,7 @@ def tdma_slot_s(cfg: ChannelCfg, payload_bytes: int = COORD_FRAME_BYTES) -> floa
     c = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else 1450.0  # slowest water
     from shoal.modems import airtime_s
 
-    return airtime_s(modem, payload_bytes) + reach / c + cfg.mac.guard_s
+    return airtime_s(modem, payload_bytes) + cfg.latency_s + reach / c + cfg.mac.guard_s
 
 
 class AcousticChannel:

@@ -63,6 +63,7 @@ class CoordinationCfg(_Cfg):
     k: PosFloat = 0.1
     assumed_delay_s: NonNegFloat = 0.0      # tau-hat, remark6 only
     broadcast_period_s: PosFloat = 0.5
+    broadcast_jitter_s: NonNegFloat = 0.0   # each broadcast late by U(0, jitter), seeded
     stale_after_s: PosFloat | None = None   # default 1.5 x broadcast period
 
     @property
@@ -242,6 +243,7 @@ class VehicleCfg(_Cfg, kw_only=True):
     start_velocity_mps: Vec3 = (0.0, 0.0, 0.0)
     gamma0: float = 0.0
     hears: list[VehicleId] = []
+    broadcast_offset_s: NonNegFloat = 0.0    # first broadcast at this time, then every period
     path_following: PathFollowingCfg | None = None
 
 

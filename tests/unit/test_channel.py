@@ -8,10 +8,10 @@ import random
 import pytest
 
 from netem.channel import AcousticChannel
-from netem.rng import name_key, uniform
 from shoal import scenario as sc
 from shoal.clock import s_to_ns
 from shoal.frame import CoordFrame, encode_frame
+from shoal.rng import name_key, uniform
 
 HEARS = {"auv1": ["auv2"], "auv2": ["auv1", "auv3"], "auv3": ["auv2"]}
 S = 1_000_000_000
