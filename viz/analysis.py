@@ -194,6 +194,25 @@ def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
         | {"max": _r(float(delays.max())) if delays.size else None},
     }
 
+    per_link: dict[str, dict] = {}
+    for ev in events:
+        link = per_link.setdefault(f"{ev.src}->{ev.dst}", {"fates": 0, "delivered": 0, "dropped": {}})
+        link["fates"] += 1
+        if ev.fate == "delivered":
+            link["delivered"] += 1
+        else:
+            link["dropped"][ev.reason or "unknown"] = link["dropped"].get(ev.reason or "unknown", 0) + 1
+    for link in per_link.values():
+        link["delivery_ratio"] = _r(link["delivered"] / link["fates"])
+    channel["per_link"] = dict(sorted(per_link.items()))
+    if delays.size:
+        span = float(delays.max() - delays.min())
+        counts, edges = np.histogram(delays, bins=20 if span > 1e-6 else 1)
+        channel["delay_histogram_s"] = {"edges": [_r(e) for e in edges], "counts": counts.tolist()}
+    ranged = [(ev.range_m, ev.fate == "delivered") for ev in events
+              if ev.range_m is not None and ev.reason not in ("too_long", "modem_busy", "superseded")]
+    channel["by_range"] = _by_range(ranged)
+
     duration = float(grid[-1] - grid[0]) if grid.size else 0.0
     report = {
         "run": {
@@ -218,6 +237,26 @@ def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
         "rejected_in_file": dict(rec.rejected),
     }
     return Analysis(scn, series, grid, pairs, report)
+
+
+def _by_range(ranged: list[tuple[float, bool]], bins: int = 8) -> list[dict]:
+    """Delivery ratio in range bins (equal width over the ranges seen)."""
+    if not ranged:
+        return []
+    r = np.array([x for x, _ in ranged])
+    ok = np.array([y for _, y in ranged], dtype=float)
+    lo, hi = float(r.min()), float(r.max())
+    if hi - lo < 1e-9:
+        return [{"range_m": [_r(lo, 1), _r(hi, 1)], "fates": int(r.size), "delivery_ratio": _r(ok.mean())}]
+    edges = np.linspace(lo, hi, bins + 1)
+    idx = np.clip(np.searchsorted(edges, r, side="right") - 1, 0, bins - 1)
+    out = []
+    for b in range(bins):
+        sel = idx == b
+        if sel.any():
+            out.append({"range_m": [_r(edges[b], 1), _r(edges[b + 1], 1)], "fates": int(sel.sum()),
+                        "delivery_ratio": _r(ok[sel].mean())})
+    return out
 
 
 def format_report(rep: dict) -> str:
@@ -260,6 +299,12 @@ def format_report(rep: dict) -> str:
         f"                     delivery ratio {ch['delivery_ratio']}, delay p50 {d['p50']} s, "
         f"p99 {d['p99']} s, max {d['max']} s",
     ]
+    links = ch.get("per_link", {})
+    if links:
+        lines.append("  per link          fates  delivered  ratio  dropped")
+        for name, lk in links.items():
+            drops = ", ".join(f"{k} {v}" for k, v in sorted(lk["dropped"].items())) or "-"
+            lines.append(f"  {name:<16} {lk['fates']:6d} {lk['delivered']:10d} {lk['delivery_ratio']:6} {drops}")
     if rep["rejected_in_file"]:
         lines.append(f"rejected payloads kept raw in the file: {rep['rejected_in_file']}")
     return "\n".join(lines)

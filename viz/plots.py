@@ -4,6 +4,7 @@
 - ``fig2_errors.png``: (a) path-following errors, (b) coordination errors of the
   first vehicle against each other one, gamma_12, gamma_13, ... (paper Fig. 2).
 - ``fig3_speed.png``: commanded rates gamma-dot against v_L.
+- ``fig4_delivery_vs_range.png``: delivery ratio against range, and the delay histogram.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ def write_figures(an: Analysis, out_dir: str | Path) -> list[Path]:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = [_fig1(an, out / "fig1_trajectories.png"), _fig2(an, out / "fig2_errors.png"),
-             _fig3(an, out / "fig3_speed.png")]
+             _fig3(an, out / "fig3_speed.png"), _fig4(an, out / "fig4_delivery_vs_range.png")]
     plt.close("all")
     return files
 
@@ -90,6 +91,36 @@ def _fig3(an: Analysis, path: Path) -> Path:
     ax.set_ylabel("gamma-dot = v_r")
     ax.legend(ncol=4)
     ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def _fig4(an: Analysis, path: Path) -> Path:
+    ch = an.report["channel"]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+    bins = ch.get("by_range", [])
+    if bins:
+        mids = [0.5 * (x["range_m"][0] + x["range_m"][1]) for x in bins]
+        a.plot(mids, [x["delivery_ratio"] for x in bins], "o-")
+        for xm, x in zip(mids, bins, strict=True):
+            a.annotate(str(x["fates"]), (xm, x["delivery_ratio"]), fontsize=7, xytext=(0, 4),
+                       textcoords="offset points", ha="center")
+    else:
+        a.text(0.5, 0.5, "no range information\n(no geometry in this run)", ha="center", va="center",
+               transform=a.transAxes)
+    a.set_xlabel("range [m]")
+    a.set_ylabel("delivery ratio")
+    a.set_ylim(-0.05, 1.05)
+    a.set_title("delivery ratio vs range (labels: fates)")
+    a.grid(True, alpha=0.3)
+    hist = ch.get("delay_histogram_s")
+    if hist and len(hist["edges"]) > 1:
+        edges = hist["edges"]
+        b.bar(edges[:-1], hist["counts"], width=np.diff(edges), align="edge", edgecolor="k")
+    b.set_xlabel("delivery delay [s]")
+    b.set_ylabel("frames")
+    b.set_title("delay distribution")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     return path

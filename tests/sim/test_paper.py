@@ -73,6 +73,6 @@ def test_analyze_command_json_and_figures(paper_run, tmp_path, capsys):
     assert main(["analyze", str(out), "--json", "--plots", str(tmp_path / "figs")]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["coordination"]["pairs"]["auv1-auv3"]["initial"] == pytest.approx(13.92, abs=0.01)
-    for name in ("fig1_trajectories.png", "fig2_errors.png", "fig3_speed.png"):
+    for name in ("fig1_trajectories.png", "fig2_errors.png", "fig3_speed.png", "fig4_delivery_vs_range.png"):
         data = (tmp_path / "figs" / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
