@@ -304,7 +304,8 @@ def format_report(rep: dict) -> str:
         lines.append("  per link          fates  delivered  ratio  dropped")
         for name, lk in links.items():
             drops = ", ".join(f"{k} {v}" for k, v in sorted(lk["dropped"].items())) or "-"
-            lines.append(f"  {name:<16} {lk['fates']:6d} {lk['delivered']:10d} {lk['delivery_ratio']:6} {drops}")
+            lines.append(f"  {name:<16} {lk['fates']:6d} {lk['delivered']:10d} "
+                         f"{lk['delivery_ratio']:6} {drops}")
     if rep["rejected_in_file"]:
         lines.append(f"rejected payloads kept raw in the file: {rep['rejected_in_file']}")
     return "\n".join(lines)
