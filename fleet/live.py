@@ -129,6 +129,21 @@ def register(sub) -> None:
     add_scenario_args(u)
     u.set_defaults(func=_cmd_up)
 
+    c = sub.add_parser(
+        "channel", help="change the running channel: shoal channel set channel.bernoulli.p=0.3",
+        description="Reconfigure a running netem: each KEY=VALUE is a channel.* key of the scenario "
+        "format, validated as at load. netem records the change on the events key; this command "
+        "prints netem's answer (exit 0 applied, 2 refused, 1 no netem answered).",
+    )
+    c.add_argument("action", choices=("set",))
+    c.add_argument("assignments", nargs="+", metavar="KEY=VALUE")
+    who = c.add_mutually_exclusive_group()
+    who.add_argument("--scenario", "-s", metavar="SCENARIO", help="take the fleet name from this scenario")
+    who.add_argument("--fleet", default=None, help="fleet name (default: 'fleet', the scenario default)")
+    c.add_argument("--timeout-s", type=float_arg(strictly_positive=True), default=5.0, metavar="S")
+    add_zenoh_args(c, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM])
+    c.set_defaults(func=cmd_channel)
+
     r = sub.add_parser(
         "record", help="record every message of a live fleet to MCAP",
         description="Subscribe to shoal/<fleet>/** and write the same MCAP layout as `shoal sim` "
@@ -244,6 +259,53 @@ def cmd_agent(args) -> int:
             agent.close()
         log(f"{cfg.id}: {res.stopped_by or 'stopped'} after {res.steps} steps, {res.late_steps} late "
             f"(worst lag {res.max_lag_s * 1e3:.1f} ms)")
+    return EXIT_OK
+
+
+def cmd_channel(args) -> int:
+    from shoal import messages as m
+    from shoal.pacing import fetch_clock
+
+    for a in args.assignments:
+        if "=" not in a or not a.strip().startswith("channel."):
+            raise InputError(f"{a!r}: expected channel.<key>=<value>, e.g. channel.bernoulli.p=0.3")
+    fleet = args.fleet or "fleet"
+    if args.scenario:
+        try:
+            fleet = sc.load(args.scenario).fleet.name
+        except sc.ScenarioError as exc:
+            raise InputError(f"{args.scenario}: {exc}") from None
+    keys = Keys(fleet)
+    with live_session(args) as (bus, stop):
+        answers: list[m.ChannelChange] = []
+        got = threading.Event()
+
+        def on_event(key: str, payload: bytes) -> None:
+            try:
+                ev = m.decode(payload, m.EventMessage)
+            except m.DecodeError:
+                return
+            if isinstance(ev, m.ChannelChange) and ev.assignments == list(args.assignments):
+                answers.append(ev)
+                got.set()
+
+        bus.subscribe(keys.events, on_event)
+        clock = None
+        deadline = time.monotonic() + args.timeout_s
+        while clock is None and time.monotonic() < deadline and not stop.is_set():
+            clock = fetch_clock(bus, keys.clock, 0.5)
+        if clock is None:
+            log(f"no netem of fleet {fleet!r} answered within {args.timeout_s:g} s")
+            return 1
+        bus.publish(keys.netem_control, m.encode(m.ChannelSet(
+            t_ns=max(0, clock.now_ns()), assignments=list(args.assignments), requested_by="shoal channel")))
+        if not got.wait(max(0.1, deadline - time.monotonic())):
+            log("netem did not confirm the change in time")
+            return 1
+        ans = answers[0]
+        if not ans.applied:
+            raise InputError(f"netem refused the change: {ans.error}")
+        print(f"applied at t = {ans.t_ns * 1e-9:.2f} s: {', '.join(ans.assignments)}")
     return EXIT_OK
 
 

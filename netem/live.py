@@ -112,6 +112,11 @@ class LiveNetem:
             now = clock.now_ns()
             if now >= 0:
                 node.tick(now, now + ahead_ns)
+                for change in node.changes:
+                    self.log(f"netem: channel {'changed' if change.applied else 'change refused'}: "
+                             f"{', '.join(change.assignments)}"
+                             + (f" ({change.error})" if change.error else ""))
+                node.changes.clear()
             due = node.next_due_ns()
             wait_ns = MAX_SLEEP_S * 1e9 if due is None else (due - ahead_ns - now) / clock.rtf
             sleep = min(MAX_SLEEP_S, max(0.0, wait_ns * 1e-9))

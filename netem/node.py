@@ -19,6 +19,7 @@ from collections import Counter
 
 from netem.channel import AcousticChannel
 from shoal import messages as m
+from shoal import scenario as sc
 from shoal.bus import Bus, Inbox
 from shoal.frame import FrameError, decode_frame
 from shoal.keys import Keys
@@ -43,12 +44,14 @@ class NetemNode:
         self.control = Inbox(wake)                # announcements and liveliness changes
         self.rejected: Counter = Counter()
         self.members: dict[tuple[str, str], bool] = {}
+        self.changes: list[m.ChannelChange] = []
         self._topology_period_ns = topology_period_ns
         self._next_topology_ns = 0
         self._subs = [
             bus.subscribe(keys.all_tx, self._on_tx),
             bus.subscribe(keys.all_nav, self._on_nav),
             bus.subscribe(keys.all_announce, self._on_announce),
+            bus.subscribe(keys.netem_control, self._on_control),
             bus.subscribe_liveliness(keys.all_alive, self._on_alive),
         ]
         self._token = bus.declare_token(keys.alive("netem", "netem"))
@@ -83,6 +86,28 @@ class NetemNode:
             self.rejected["announce_key_mismatch"] += 1
             return
         self.control.put(msg)
+
+    def _on_control(self, key: str, payload: bytes) -> None:
+        try:
+            msg = m.decode(payload, m.ChannelSet)
+        except m.DecodeError:
+            self.rejected["control_decode"] += 1
+            return
+        self.control.put(msg)
+
+    def _reconfigure(self, msg: m.ChannelSet, t_ns: int) -> m.ChannelChange:
+        """Apply ``channel.*`` assignments to the running channel, validated as at load."""
+        raw = {"channel": sc.to_builtins(self.channel.cfg)}
+        try:
+            for a in msg.assignments:
+                if not a.strip().startswith("channel."):
+                    raise sc.ScenarioError(a.partition("=")[0], "only channel.* keys can change at run time")
+                sc.apply_override(raw, a)
+            cfg = sc.msgspec_convert_channel(raw["channel"])
+        except sc.ScenarioError as exc:
+            return m.ChannelChange(t_ns=t_ns, assignments=msg.assignments, applied=False, error=str(exc))
+        self.channel.configure(cfg)
+        return m.ChannelChange(t_ns=t_ns, assignments=msg.assignments, applied=True)
 
     def _on_alive(self, key: str, alive: bool) -> None:
         parsed = self.keys.parse_alive(key)
@@ -135,6 +160,10 @@ class NetemNode:
         for item in self.control.drain():
             if isinstance(item, m.Announce):
                 changed |= self._apply_announce(item)
+            elif isinstance(item, m.ChannelSet):
+                change = self._reconfigure(item, t_ns)
+                self.changes.append(change)
+                publish(events_key, m.encode(change))
             else:
                 (role, ident), alive = item
                 if self.members.get((role, ident)) == alive or (role, ident) == ("netem", "netem"):

@@ -71,6 +71,10 @@ class Keys:
         return f"{ROOT}/{self.fleet}/netem/topology"
 
     @property
+    def netem_control(self) -> str:
+        return f"{ROOT}/{self.fleet}/netem/control"
+
+    @property
     def netem_stats(self) -> str:
         return f"{ROOT}/{self.fleet}/netem/stats"
 
@@ -132,6 +136,8 @@ class Keys:
             return "topology", None
         if rest == ["netem", "stats"]:
             return "netem_stats", None
+        if rest == ["netem", "control"]:
+            return "control", None
         if rest == ["clock"]:
             return "clock", None
         if len(rest) == 2 and rest[1] in ("nav", "announce", "stats") and ID_RE.match(rest[0]):

@@ -104,6 +104,23 @@ class Membership(Message, tag="membership/1"):
     change: Literal["joined", "lost"]
 
 
+class ChannelSet(Message, tag="channel_set/1"):
+    """A request to reconfigure the running channel: ``channel.*=value`` assignments."""
+
+    t_ns: NonNegInt
+    assignments: list[str]
+    requested_by: str = ""
+
+
+class ChannelChange(Message, tag="channel_change/1"):
+    """netem's answer to a ``ChannelSet``: applied, or refused with the reason."""
+
+    t_ns: NonNegInt
+    assignments: list[str]
+    applied: bool
+    error: str | None = None
+
+
 class Announce(Message, tag="announce/1"):
     """A vehicle tells the medium whom it hears and who hears it (joins at run time)."""
 
@@ -146,11 +163,13 @@ class Stats(Message, tag="stats/1"):
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     Nav, AcommsTx, AcommsRx, ChannelEvent, Membership, Announce, Topology, ClockInfo, Stats,
+    ChannelSet, ChannelChange,
 )
 AnyMessage = (
     Nav | AcommsTx | AcommsRx | ChannelEvent | Membership | Announce | Topology | ClockInfo | Stats
+    | ChannelSet | ChannelChange
 )
-EventMessage = ChannelEvent | Membership
+EventMessage = ChannelEvent | Membership | ChannelChange
 
 
 class DecodeError(ValueError):

@@ -23,6 +23,7 @@ KIND_TYPES = {
     "netem_stats": m.Stats,
     "events": m.EventMessage,
     "topology": m.Topology,
+    "control": m.ChannelSet,
 }
 
 

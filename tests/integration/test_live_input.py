@@ -145,3 +145,24 @@ def test_agent_waits_for_an_unreachable_netem_and_stops_cleanly(tmp_path):
     finally:
         p.send_signal(signal.SIGINT)
         assert p.wait(timeout=10) == 0
+
+
+def test_live_channel_reconfiguration_is_applied_and_recorded(live, tmp_path):
+    out = tmp_path / "run.mcap"
+    f = live(rtf=20.0, sets=["channel.outage.down_fraction=0.0"]).start_fleet(IDS, 400, out, until_s=20.0)
+    proc = _cli("channel", "set", "channel.bernoulli.p=1.0", "-s", str(PAPER), "-e", f.endpoint)
+    assert proc.returncode == 0, proc.stderr
+    applied_at = float(proc.stdout.split("t = ")[1].split(" s")[0])
+    bad = _cli("channel", "set", "channel.bernoulli.p=2", "-s", str(PAPER), "-e", f.endpoint)
+    assert bad.returncode == 2 and "<= 1.0" in bad.stderr
+    f.wait_for(lambda: all(f.t_s(v) >= applied_at + 40 for v in IDS), 30, "the fleet to run on")
+    f.close()
+    rec = read_recording(out)
+    changes = [e for _, e in rec.of_type(m.ChannelChange)]
+    assert [(c.assignments, c.applied) for c in changes] == [
+        (["channel.bernoulli.p=1.0"], True), (["channel.bernoulli.p=2"], False)]
+    events = [e for _, e in rec.of_type(m.ChannelEvent)]
+    before = [e for e in events if e.t_tx_ns < applied_at * 1e9 - 6e9]
+    after = [e for e in events if e.t_tx_ns > applied_at * 1e9 + 1e9]
+    assert before and all(e.fate == "delivered" for e in before)
+    assert after and all(e.reason == "bernoulli" for e in after)
