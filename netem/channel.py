@@ -39,11 +39,15 @@ from dataclasses import dataclass, field
 from netem import physics
 from shoal import messages as m
 from shoal.clock import s_to_ns
-from shoal.rng import name_key, uniform
+from shoal.rng import name_key, stream_base, uniform_at
 from shoal.scenario import ChannelCfg, resolve_modem
 
 Vec3 = tuple[float, float, float]
+Event = m.ChannelEvent
+assert Event.__struct_fields__ == ("t_ns", "src", "dst", "seq", "t_tx_ns", "fate", "reason", "t_rx_ns",
+                                   "range_m", "snr_db", "t_start_ns", "airtime_s")
 DEFAULT_TDMA_RANGE_M = 1500.0
+PRUNE_SLACK_NS = 1_000_000_000
 COORD_FRAME_BYTES = 31
 
 
@@ -52,6 +56,18 @@ class ChannelStats:
     frames: int = 0
     delivered: int = 0
     dropped: Counter = field(default_factory=Counter)
+
+
+class _Link:
+    """Per directed link: the bases of its random streams and its Gilbert-Elliott state."""
+
+    __slots__ = ("bernoulli", "ge_state", "ge_loss", "bit_errors", "bad", "at_ns")
+
+    def __init__(self, seed: int, src: str, dst: str) -> None:
+        for stream in ("bernoulli", "ge_state", "ge_loss", "bit_errors"):
+            setattr(self, stream, stream_base(seed, name_key(stream, src, dst)))
+        self.bad: bool | None = None
+        self.at_ns = 0
 
 
 @dataclass(slots=True)
@@ -66,6 +82,7 @@ class _Reception:
     range_m: float | None
     travel_s: float
     power_db: float | None       # received level, dB re uPa (SNR chain on)
+    power_lin: float             # the same in linear units (0 when unknown)
     snr_db: float | None
     frame: bytes
     airtime_s: float
@@ -103,7 +120,7 @@ class AcousticChannel:
         self._queue: list[tuple[int, int, _Reception]] = []
         self._order = 0
         self._keys: dict[tuple[str, str, str], int] = {}
-        self._ge_state: dict[tuple[str, str], tuple[bool, int]] = {}   # link -> (bad?, at ns)
+        self._links: dict[tuple[str, str], _Link] = {}
         self._tx_busy_until: dict[str, int] = {}
         self._waiting: dict[str, tuple[int, list[_Reception]]] = {}   # TDMA: frame awaiting its slot
         self._tx_intervals: dict[str, list[tuple[int, int]]] = {}     # for half-duplex
@@ -139,6 +156,7 @@ class AcousticChannel:
             self._noise_db = physics.noise_level_db(md["center_khz"], md["bandwidth_khz"] * 1e3,
                                                     self._snr.shipping, self._snr.wind_mps)
             self._alpha = physics.thorp_db_per_km(md["center_khz"]) / 1000.0
+            self._noise_lin = 10 ** (self._noise_db / 10)
             self._ebn0_offset = 10 * math.log10(md["bandwidth_khz"] * 1e3 / md["bitrate_bps"]) if \
                 math.isfinite(md["bitrate_bps"]) else 0.0
         self._tdma = cfg.mac.kind == "tdma"
@@ -147,6 +165,7 @@ class AcousticChannel:
         self._needs_arrival_check = cfg.collisions != "none" or cfg.half_duplex
         self._ir_m = cfg.interference_range_m
         self._c_const = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else None
+        self._c_cache: dict[int, float] = {}
 
     def set_topology(self, hears: dict[str, list[str]]) -> None:
         """``hears[dst]`` lists the senders ``dst`` receives from."""
@@ -174,25 +193,33 @@ class AcousticChannel:
                 return False
         return True
 
-    def _draw(self, stream: str, src: str, dst: str, seq: int) -> float:
-        key = self._keys.get((stream, src, dst))
-        if key is None:
-            key = self._keys[(stream, src, dst)] = name_key(stream, src, dst)
-        return uniform(self.seed, key, seq)
+    def _link(self, src: str, dst: str) -> _Link:
+        link = self._links.get((src, dst))
+        if link is None:
+            link = self._links[(src, dst)] = _Link(self.seed, src, dst)
+        return link
 
-    def _burst_loss(self, src: str, dst: str, seq: int, t_ns: int) -> bool:
+    def _speed(self, depth_m: float) -> float:
+        """Sound speed at a depth, memoised to 0.1 m (Mackenzie varies 0.0016 m/s per 0.1 m)."""
+        key = int(depth_m * 10.0 + 0.5)
+        c = self._c_cache.get(key)
+        if c is None:
+            c = self._c_cache[key] = sound_speed_mps(self.cfg, key / 10.0)
+        return c
+
+    def _burst_loss(self, link: _Link, seq: int, t_ns: int) -> bool:
         b = self._burst
-        bad, at = self._ge_state.get((src, dst), (None, t_ns))
-        u = self._draw("ge_state", src, dst, seq)
-        if bad is None:      # first frame on the link: the steady state
+        u = uniform_at(link.ge_state, seq)
+        if link.bad is None:      # first frame on the link: the steady state
             bad = u < b.p_gb_per_s / (b.p_gb_per_s + b.p_bg_per_s)
         else:
-            dt = max(0, t_ns - at) * 1e-9
+            bad = link.bad
+            dt = max(0, t_ns - link.at_ns) * 1e-9
             stay = (physics.ge_stay_bad if bad else physics.ge_stay_good)(b.p_gb_per_s, b.p_bg_per_s, dt)
             if u >= stay:
                 bad = not bad
-        self._ge_state[(src, dst)] = (bad, t_ns)
-        return self._draw("ge_loss", src, dst, seq) < (b.loss_bad if bad else b.loss_good)
+        link.bad, link.at_ns = bad, t_ns
+        return uniform_at(link.ge_loss, seq) < (b.loss_bad if bad else b.loss_good)
 
     def _per(self, snr_db: float, n_bytes: int) -> float:
         ebn0 = snr_db + self._ebn0_offset
@@ -259,6 +286,7 @@ class AcousticChannel:
         if self.cfg.half_duplex:
             self._tx_intervals.setdefault(src, []).append((t_start, t_start + air_ns))
         src_pos = positions.get(src) if positions else None
+        links = self._links
         events: list[m.ChannelEvent] = []
         waiting: list[_Reception] = []
         if self._tdma and t_start > t_tx_ns:
@@ -279,30 +307,31 @@ class AcousticChannel:
                 power = md["source_level_db"] - (snr_cfg.spreading_k * 10.0 * math.log10(r) + self._alpha * r)
                 snr = power - self._noise_db
             reason = None
-            if self._p_loss > 0.0 and self._draw("bernoulli", src, dst, seq) < self._p_loss:
+            link = links.get((src, dst)) or self._link(src, dst)
+            if self._p_loss > 0.0 and uniform_at(link.bernoulli, seq) < self._p_loss:
                 reason = "bernoulli"
-            elif self._burst is not None and self._burst_loss(src, dst, seq, t_start):
+            elif self._burst is not None and self._burst_loss(link, seq, t_start):
                 reason = "burst"
             elif snr is not None and self.cfg.collisions != "sinr" and \
-                    self._draw("bit_errors", src, dst, seq) < self._per(snr, md["header_bytes"] + len(frame)):
+                    uniform_at(link.bit_errors, seq) < self._per(snr, md["header_bytes"] + len(frame)):
                 reason = "bit_errors"
             if rng is None or not self.cfg.propagation:
                 travel_s = 0.0
             else:
-                c = self._c_const or sound_speed_mps(self.cfg, 0.5 * (src_pos[2] + dst_pos[2]))
+                c = self._c_const or self._speed(0.5 * (src_pos[2] + dst_pos[2]))
                 travel_s = rng / c
             t_arr = t_start + self.latency_ns + s_to_ns(travel_s + air_s)
             rec = _Reception(src, dst, seq, t_tx_ns, t_start, t_arr - air_ns, t_arr, rng, travel_s,
-                             power, snr, frame, air_s, reason)
+                             power, 10 ** (power / 10) if power is not None else 0.0, snr, frame, air_s,
+                             reason)
             if self._needs_arrival_check:
                 self._energy.setdefault(dst, []).append(rec)
             if reason is None:
                 waiting.append(rec)
             if reason is not None:
                 self.stats.dropped[reason] += 1
-                events.append(m.ChannelEvent(t_ns=t_tx_ns, src=src, dst=dst, seq=seq, t_tx_ns=t_tx_ns,
-                                             fate="dropped", reason=reason, range_m=rng, snr_db=snr,
-                                             t_start_ns=t_start, airtime_s=air_s))
+                events.append(Event(t_tx_ns, src, dst, seq, t_tx_ns, "dropped", reason, None, rng, snr,
+                                    t_start, air_s))
                 continue
             heapq.heappush(self._queue, (t_arr, self._order, rec))
             self._order += 1
@@ -322,19 +351,18 @@ class AcousticChannel:
         mode = self.cfg.collisions
         if mode == "none":
             return None
-        interferers = [o for o in self._energy.get(rec.dst, ()) if o is not rec and o.src != rec.src
-                       and o.fate != "superseded"
-                       and o.t_begin_ns < rec.t_arrival_ns and o.t_arrival_ns > rec.t_begin_ns
-                       and (self._ir_m is None or o.range_m is None or o.range_m <= self._ir_m)]
+        begin, end, src, ir = rec.t_begin_ns, rec.t_arrival_ns, rec.src, self._ir_m
+        interferers = [o for o in self._energy.get(rec.dst, ())
+                       if o.t_begin_ns < end and o.t_arrival_ns > begin and o.src != src
+                       and o.fate != "superseded" and (ir is None or o.range_m is None or o.range_m <= ir)]
         if mode == "drop":
             return "collision" if interferers else None
         # sinr: interferers' received power added to the noise
-        noise_lin = 10 ** (self._noise_db / 10)
-        i_lin = sum(10 ** (o.power_db / 10) for o in interferers if o.power_db is not None)
         if rec.power_db is None:
             return "collision" if interferers else None
-        sinr = rec.power_db - 10 * math.log10(noise_lin + i_lin)
-        if self._draw("bit_errors", rec.src, rec.dst, rec.seq) < self._per(
+        i_lin = sum(o.power_lin for o in interferers)
+        sinr = rec.power_db - 10 * math.log10(self._noise_lin + i_lin)
+        if uniform_at(self._link(rec.src, rec.dst).bit_errors, rec.seq) < self._per(
                 sinr, self.modem["header_bytes"] + len(rec.frame)):
             return "collision" if interferers else "bit_errors"
         return None
@@ -350,26 +378,29 @@ class AcousticChannel:
                 reason = "superseded"
             else:
                 reason = self._arrival_fate(rec) if self._needs_arrival_check else None
-            common = dict(src=rec.src, dst=rec.dst, seq=rec.seq, t_tx_ns=rec.t_tx_ns, range_m=rec.range_m,
-                          snr_db=rec.snr_db, t_start_ns=rec.t_start_ns, airtime_s=rec.airtime_s)
+            # positional construction (field order of ChannelEvent): ~2x faster than keywords
             if reason is not None:
                 self.stats.dropped[reason] += 1
-                out.append((None, m.ChannelEvent(t_ns=rec.t_arrival_ns, fate="dropped", reason=reason,
-                                                 **common)))
+                out.append((None, Event(rec.t_arrival_ns, rec.src, rec.dst, rec.seq, rec.t_tx_ns,
+                                        "dropped", reason, None, rec.range_m, rec.snr_db, rec.t_start_ns,
+                                        rec.airtime_s)))
                 continue
             self.stats.delivered += 1
-            rx = m.AcommsRx(t_ns=rec.t_arrival_ns, vehicle_id=rec.dst, src=rec.src, seq=rec.seq,
-                            t_tx_ns=rec.t_tx_ns, travel_s=rec.travel_s, range_m=rec.range_m,
-                            frame=rec.frame, snr_db=rec.snr_db)
-            out.append((rx, m.ChannelEvent(t_ns=rec.t_arrival_ns, fate="delivered",
-                                           t_rx_ns=rec.t_arrival_ns, **common)))
+            rx = m.AcommsRx(rec.t_arrival_ns, rec.dst, rec.src, rec.seq, rec.t_tx_ns, rec.travel_s,
+                            rec.range_m, rec.frame, rec.snr_db)
+            out.append((rx, Event(rec.t_arrival_ns, rec.src, rec.dst, rec.seq, rec.t_tx_ns, "delivered",
+                                  None, rec.t_arrival_ns, rec.range_m, rec.snr_db, rec.t_start_ns,
+                                  rec.airtime_s)))
         if self._needs_arrival_check and out:
             self._prune(t_ns)
         return out
 
     def _prune(self, t_ns: int) -> None:
-        """Forget arrivals and transmissions that can no longer overlap anything pending."""
-        horizon = (q[0][2].t_begin_ns if (q := self._queue) else t_ns) - s_to_ns(60.0)
+        """Forget arrivals and transmissions that can no longer overlap anything: pending
+        receptions begin at or after the earliest pending begin, and frames not yet sent
+        begin after now (less a second of slack for a live netem's transport)."""
+        earliest = self._queue[0][2].t_begin_ns if self._queue else t_ns
+        horizon = min(earliest, t_ns) - PRUNE_SLACK_NS
         for dst, recs in self._energy.items():
             if recs and recs[0].t_arrival_ns < horizon:
                 self._energy[dst] = [r for r in recs if r.t_arrival_ns >= horizon]

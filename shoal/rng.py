@@ -29,8 +29,20 @@ def name_key(*names: str) -> int:
     return (zlib.crc32(data) << 32) | zlib.crc32(data[::-1])
 
 
+def stream_base(seed: int, key: int) -> int:
+    """The mixed state of one stream (seed, key): compute once, draw many."""
+    return splitmix64(splitmix64(seed & _M64) ^ key)
+
+
+def uniform_at(base: int, counter: int) -> float:
+    """A uniform draw in [0, 1) for counter ``counter`` of a stream, 53-bit resolution
+    (SplitMix64 written out: this is the channel's innermost call)."""
+    z = ((base ^ (counter & _M64)) + 0x9E3779B97F4A7C15) & _M64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _M64
+    return ((z ^ (z >> 31)) >> 11) * (1.0 / (1 << 53))
+
+
 def uniform(seed: int, key: int, counter: int) -> float:
-    """A uniform draw in [0, 1) for (seed, key, counter), 53-bit resolution."""
-    z = splitmix64(splitmix64(seed & _M64) ^ key)
-    z = splitmix64(z ^ (counter & _M64))
-    return (z >> 11) * (1.0 / (1 << 53))
+    """A uniform draw in [0, 1) for (seed, key, counter)."""
+    return uniform_at(stream_base(seed, key), counter)

@@ -1,0 +1,83 @@
+"""Channel decisions per second (issue: the acoustic channel).
+
+Fifty vehicles spread over a 2 km square, each hearing every other one, broadcast a
+31-byte frame every 10 s (ALOHA, seeded jitter) for 1000 s of simulated time: 245 000
+(frame, receiver) fates. Measured twice in the same process: with the full physics
+(Micromodem PSK, Mackenzie sound speed, SNR -> BER -> PER, Gilbert-Elliott bursts,
+Bernoulli loss, half-duplex, SINR collisions) and, as the baseline, with the seed
+paper's abstraction (fixed latency and periodic outages only).
+
+Usage: python bench/bench_channel.py [--vehicles N] [--duration-s S]
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from netem.channel import AcousticChannel  # noqa: E402
+from shoal import scenario as sc  # noqa: E402
+from shoal.frame import CoordFrame, encode_frame  # noqa: E402
+
+FULL = {
+    "latency_s": 0.2, "modem": "micromodem-psk5", "propagation": True,
+    "sound_speed": {"model": "mackenzie", "temperature_c": 12.0, "salinity_psu": 35.0},
+    "max_range_m": 3000.0, "bernoulli": {"p": 0.02},
+    "burst": {"p_gb_per_s": 0.02, "p_bg_per_s": 0.2, "loss_good": 0.0, "loss_bad": 0.8},
+    "snr": {"spreading_k": 1.5, "shipping": 0.5, "wind_mps": 5.0},
+    "collisions": "sinr", "half_duplex": True, "mac": {"kind": "aloha"},
+}
+PAPER = {"latency_s": 5.0, "propagation": False, "outage": {"period_s": 10.0, "down_fraction": 0.75}}
+
+
+def run(cfg: dict, n: int, duration_s: float, period_s: float = 10.0) -> tuple[float, int, Counter]:
+    ids = [f"v{i}" for i in range(n)]
+    hears = {d: [s for s in ids if s != d] for d in ids}
+    ch = AcousticChannel(sc.msgspec_convert_channel(cfg), hears, seed=3)
+    rnd = random.Random(5)
+    pos = {v: (rnd.uniform(0, 2000), rnd.uniform(0, 2000), rnd.uniform(5, 50)) for v in ids}
+    sends = sorted((k * period_s + rnd.uniform(0, period_s), v, k)
+                   for k in range(int(duration_s / period_s)) for v in ids)
+    frames = {(v, k): encode_frame(CoordFrame(v, k, int(t * 1e9), 1.0)) for t, v, k in sends}
+    fates = 0
+    reasons: Counter = Counter()
+    t0 = time.perf_counter()
+    for t, v, k in sends:
+        t_ns = int(t * 1e9)
+        for ev in ch.submit(v, k, t_ns, frames[(v, k)], pos):
+            reasons[ev.reason] += 1
+            fates += 1
+        for _rx, ev in ch.due(t_ns):
+            reasons[ev.reason or "delivered"] += 1
+            fates += 1
+    for _rx, ev in ch.due(10**19):
+        reasons[ev.reason or "delivered"] += 1
+        fates += 1
+    return time.perf_counter() - t0, fates, reasons
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--vehicles", type=int, default=50)
+    ap.add_argument("--duration-s", type=float, default=1000.0)
+    args = ap.parse_args()
+    base_t, base_n, _ = run(PAPER, args.vehicles, args.duration_s)
+    full_t, full_n, reasons = run(FULL, args.vehicles, args.duration_s)
+    print(f"== channel decisions, {args.vehicles} vehicles, {args.duration_s:g} s, one core ==")
+    print(f"  paper abstraction (latency, outages)  {base_n:7d} fates in {base_t:6.2f} s  "
+          f"{base_n / base_t:9.0f} fates/s")
+    print(f"  full physics                          {full_n:7d} fates in {full_t:6.2f} s  "
+          f"{full_n / full_t:9.0f} fates/s  ({full_t / full_n / (base_t / base_n):.2f}x the baseline's "
+          "cost per fate)")
+    print("  full-physics fates: " + ", ".join(f"{k} {v}" for k, v in reasons.most_common()))
+
+
+if __name__ == "__main__":
+    main()
