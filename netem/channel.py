@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 from netem import physics
 from shoal import messages as m
 from shoal.clock import s_to_ns
-from shoal.rng import name_key, stream_base, uniform_at
+from shoal.rng import name_key, stream_base, uniform2_at, uniform_at
 from shoal.scenario import ChannelCfg, resolve_modem
 
 Vec3 = tuple[float, float, float]
@@ -47,7 +47,7 @@ Event = m.ChannelEvent
 assert Event.__struct_fields__ == ("t_ns", "src", "dst", "seq", "t_tx_ns", "fate", "reason", "t_rx_ns",
                                    "range_m", "snr_db", "t_start_ns", "airtime_s")
 DEFAULT_TDMA_RANGE_M = 1500.0
-PRUNE_SLACK_NS = 1_000_000_000
+PRUNE_SLACK_NS = 250_000_000     # sim time: a live netem sees frames a few ms (x rtf) late
 COORD_FRAME_BYTES = 31
 
 
@@ -61,10 +61,10 @@ class ChannelStats:
 class _Link:
     """Per directed link: the bases of its random streams and its Gilbert-Elliott state."""
 
-    __slots__ = ("bernoulli", "ge_state", "ge_loss", "bit_errors", "bad", "at_ns")
+    __slots__ = ("bernoulli", "burst", "bit_errors", "bad", "at_ns")
 
     def __init__(self, seed: int, src: str, dst: str) -> None:
-        for stream in ("bernoulli", "ge_state", "ge_loss", "bit_errors"):
+        for stream in ("bernoulli", "burst", "bit_errors"):
             setattr(self, stream, stream_base(seed, name_key(stream, src, dst)))
         self.bad: bool | None = None
         self.at_ns = 0
@@ -209,7 +209,7 @@ class AcousticChannel:
 
     def _burst_loss(self, link: _Link, seq: int, t_ns: int) -> bool:
         b = self._burst
-        u = uniform_at(link.ge_state, seq)
+        u, u_loss = uniform2_at(link.burst, seq)       # state transition, then loss
         if link.bad is None:      # first frame on the link: the steady state
             bad = u < b.p_gb_per_s / (b.p_gb_per_s + b.p_bg_per_s)
         else:
@@ -219,7 +219,7 @@ class AcousticChannel:
             if u >= stay:
                 bad = not bad
         link.bad, link.at_ns = bad, t_ns
-        return uniform_at(link.ge_loss, seq) < (b.loss_bad if bad else b.loss_good)
+        return u_loss < (b.loss_bad if bad else b.loss_good)
 
     def _per(self, snr_db: float, n_bytes: int) -> float:
         ebn0 = snr_db + self._ebn0_offset
@@ -286,55 +286,69 @@ class AcousticChannel:
         if self.cfg.half_duplex:
             self._tx_intervals.setdefault(src, []).append((t_start, t_start + air_ns))
         src_pos = positions.get(src) if positions else None
-        links = self._links
         events: list[m.ChannelEvent] = []
         waiting: list[_Reception] = []
         if self._tdma and t_start > t_tx_ns:
             self._waiting[src] = (t_start, waiting)
-        snr_cfg = self._snr
+        # Hoisted for the per-receiver loop: it runs once per (frame, receiver).
+        links, link_of, dropped = self._links, self._link, self.stats.dropped
+        max_range, outages = self.max_range_m, bool(self._period_ns or self._windows)
+        p_loss, burst, snr_cfg = self._p_loss, self._burst, self._snr
+        plain_bit_errors = snr_cfg is not None and self.cfg.collisions != "sinr"
+        propagation, c_const, latency_ns = self.cfg.propagation, self._c_const, self.latency_ns
+        needs_check, energy, queue = self._needs_arrival_check, self._energy, self._queue
+        nbytes = md["header_bytes"] + len(frame)
+        if snr_cfg is not None:
+            sl, k10, alpha, noise_db = md["source_level_db"], snr_cfg.spreading_k * 10.0, self._alpha, \
+                self._noise_db
+        log10, dist = math.log10, math.dist
+        order = self._order
         for dst in receivers:
             dst_pos = positions.get(dst) if positions else None
-            rng = math.dist(src_pos, dst_pos) if src_pos and dst_pos else None
-            if rng is not None and self.max_range_m is not None and rng > self.max_range_m:
+            rng = dist(src_pos, dst_pos) if src_pos and dst_pos else None
+            if rng is not None and max_range is not None and rng > max_range:
                 events.append(self._drop(src, dst, seq, t_tx_ns, "out_of_range", rng, t_start=t_start))
                 continue
-            if not self.link_up(src, dst, t_start):
+            if outages and not self.link_up(src, dst, t_start):
                 events.append(self._drop(src, dst, seq, t_tx_ns, "outage", rng, t_start=t_start))
                 continue
             power = snr = None
             if snr_cfg is not None and rng is not None:
-                r = max(rng, 1.0)
-                power = md["source_level_db"] - (snr_cfg.spreading_k * 10.0 * math.log10(r) + self._alpha * r)
-                snr = power - self._noise_db
+                r = rng if rng > 1.0 else 1.0
+                power = sl - (k10 * log10(r) + alpha * r)
+                snr = power - noise_db
             reason = None
-            link = links.get((src, dst)) or self._link(src, dst)
-            if self._p_loss > 0.0 and uniform_at(link.bernoulli, seq) < self._p_loss:
+            link = links.get((src, dst)) or link_of(src, dst)
+            if p_loss > 0.0 and uniform_at(link.bernoulli, seq) < p_loss:
                 reason = "bernoulli"
-            elif self._burst is not None and self._burst_loss(link, seq, t_start):
+            elif burst is not None and self._burst_loss(link, seq, t_start):
                 reason = "burst"
-            elif snr is not None and self.cfg.collisions != "sinr" and \
-                    uniform_at(link.bit_errors, seq) < self._per(snr, md["header_bytes"] + len(frame)):
+            elif plain_bit_errors and snr is not None and \
+                    uniform_at(link.bit_errors, seq) < self._per(snr, nbytes):
                 reason = "bit_errors"
-            if rng is None or not self.cfg.propagation:
+            if rng is None or not propagation:
                 travel_s = 0.0
             else:
-                c = self._c_const or self._speed(0.5 * (src_pos[2] + dst_pos[2]))
-                travel_s = rng / c
-            t_arr = t_start + self.latency_ns + s_to_ns(travel_s + air_s)
-            rec = _Reception(src, dst, seq, t_tx_ns, t_start, t_arr - air_ns, t_arr, rng, travel_s,
-                             power, 10 ** (power / 10) if power is not None else 0.0, snr, frame, air_s,
-                             reason)
-            if self._needs_arrival_check:
-                self._energy.setdefault(dst, []).append(rec)
-            if reason is None:
-                waiting.append(rec)
+                travel_s = rng / (c_const or self._speed(0.5 * (src_pos[2] + dst_pos[2])))
+            t_arr = t_start + latency_ns + int(round((travel_s + air_s) * 1e9))
+            rec = _Reception(src, dst, seq, t_tx_ns, t_start, t_arr - air_ns, t_arr, rng, travel_s, power,
+                             10 ** (power / 10) if needs_check and power is not None else 0.0, snr, frame,
+                             air_s, reason)
+            if needs_check:
+                e = energy.get(dst)
+                if e is None:
+                    energy[dst] = [rec]
+                else:
+                    e.append(rec)
             if reason is not None:
-                self.stats.dropped[reason] += 1
+                dropped[reason] += 1
                 events.append(Event(t_tx_ns, src, dst, seq, t_tx_ns, "dropped", reason, None, rng, snr,
                                     t_start, air_s))
                 continue
-            heapq.heappush(self._queue, (t_arr, self._order, rec))
-            self._order += 1
+            waiting.append(rec)
+            heapq.heappush(queue, (t_arr, order, rec))
+            order += 1
+        self._order = order
         return events
 
     def safe_release_ns(self, now_ns: int, wanted_ns: int) -> int:
@@ -344,23 +358,24 @@ class AcousticChannel:
         return min(wanted_ns, now_ns + self.latency_ns) if self._needs_arrival_check else wanted_ns
 
     def _arrival_fate(self, rec: _Reception) -> str | None:
+        begin, end = rec.t_begin_ns, rec.t_arrival_ns
         if self.cfg.half_duplex:
             for a, b in self._tx_intervals.get(rec.dst, ()):
-                if a < rec.t_arrival_ns and b > rec.t_begin_ns:
+                if a < end and b > begin:
                     return "half_duplex"
         mode = self.cfg.collisions
         if mode == "none":
             return None
-        begin, end, src, ir = rec.t_begin_ns, rec.t_arrival_ns, rec.src, self._ir_m
+        src, ir = rec.src, self._ir_m
         interferers = [o for o in self._energy.get(rec.dst, ())
                        if o.t_begin_ns < end and o.t_arrival_ns > begin and o.src != src
                        and o.fate != "superseded" and (ir is None or o.range_m is None or o.range_m <= ir)]
-        if mode == "drop":
+        if mode == "drop" or rec.power_db is None:
             return "collision" if interferers else None
-        # sinr: interferers' received power added to the noise
-        if rec.power_db is None:
-            return "collision" if interferers else None
-        i_lin = sum(o.power_lin for o in interferers)
+        # sinr: the interferers' received power added to the noise
+        i_lin = 0.0
+        for o in interferers:
+            i_lin += o.power_lin
         sinr = rec.power_db - 10 * math.log10(self._noise_lin + i_lin)
         if uniform_at(self._link(rec.src, rec.dst).bit_errors, rec.seq) < self._per(
                 sinr, self.modem["header_bytes"] + len(rec.frame)):
@@ -371,13 +386,11 @@ class AcousticChannel:
         """Deliveries whose arrival time is at or before ``t_ns``, in arrival order
         (arrival-time drops come out as events with ``rx`` None)."""
         out = []
-        q = self._queue
+        q, pop, arrival_fate = self._queue, heapq.heappop, self._arrival_fate
+        check = self._needs_arrival_check
         while q and q[0][0] <= t_ns:
-            _, _, rec = heapq.heappop(q)
-            if rec.fate == "superseded":
-                reason = "superseded"
-            else:
-                reason = self._arrival_fate(rec) if self._needs_arrival_check else None
+            rec = pop(q)[2]
+            reason = rec.fate if rec.fate == "superseded" else (arrival_fate(rec) if check else None)
             # positional construction (field order of ChannelEvent): ~2x faster than keywords
             if reason is not None:
                 self.stats.dropped[reason] += 1
@@ -398,7 +411,7 @@ class AcousticChannel:
     def _prune(self, t_ns: int) -> None:
         """Forget arrivals and transmissions that can no longer overlap anything: pending
         receptions begin at or after the earliest pending begin, and frames not yet sent
-        begin after now (less a second of slack for a live netem's transport)."""
+        begin after now (less some slack for a live netem's transport)."""
         earliest = self._queue[0][2].t_begin_ns if self._queue else t_ns
         horizon = min(earliest, t_ns) - PRUNE_SLACK_NS
         for dst, recs in self._energy.items():

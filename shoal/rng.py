@@ -43,6 +43,15 @@ def uniform_at(base: int, counter: int) -> float:
     return ((z ^ (z >> 31)) >> 11) * (1.0 / (1 << 53))
 
 
+def uniform2_at(base: int, counter: int) -> tuple[float, float]:
+    """Two uniforms in [0, 1) of 32-bit resolution from one draw (when 2^-32 is fine enough)."""
+    z = ((base ^ (counter & _M64)) + 0x9E3779B97F4A7C15) & _M64
+    z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & _M64
+    z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & _M64
+    z ^= z >> 31
+    return (z >> 32) * (1.0 / (1 << 32)), (z & 0xFFFFFFFF) * (1.0 / (1 << 32))
+
+
 def uniform(seed: int, key: int, counter: int) -> float:
     """A uniform draw in [0, 1) for (seed, key, counter)."""
     return uniform_at(stream_base(seed, key), counter)
