@@ -30,6 +30,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/bench_sim.py
+	$(PY) bench/bench_channel.py
 	$(PY) bench/bench_live.py
 
 clean:

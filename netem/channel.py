@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 from netem import physics
 from shoal import messages as m
 from shoal.clock import s_to_ns
+from shoal.modems import tdma_slot_s
 from shoal.rng import name_key, stream_base, uniform2_at, uniform_at
 from shoal.scenario import ChannelCfg, resolve_modem
 
@@ -46,9 +47,7 @@ Vec3 = tuple[float, float, float]
 Event = m.ChannelEvent
 assert Event.__struct_fields__ == ("t_ns", "src", "dst", "seq", "t_tx_ns", "fate", "reason", "t_rx_ns",
                                    "range_m", "snr_db", "t_start_ns", "airtime_s")
-DEFAULT_TDMA_RANGE_M = 1500.0
 PRUNE_SLACK_NS = 250_000_000     # sim time: a live netem sees frames a few ms (x rtf) late
-COORD_FRAME_BYTES = 31
 
 
 @dataclass(slots=True)
@@ -97,20 +96,6 @@ def sound_speed_mps(cfg, depth_m: float) -> float:
     if ss.model == "mackenzie":
         return physics.mackenzie_mps(ss.temperature_c, ss.salinity_psu, depth)
     return physics.teos10_mps(ss.temperature_c, ss.salinity_psu, depth, ss.latitude_deg)
-
-
-def tdma_slot_s(cfg: ChannelCfg, payload_bytes: int = COORD_FRAME_BYTES) -> float:
-    """The TDMA slot: airtime + latency + max propagation + guard (or ``mac.slot_s``):
-    a reception must end before the next sender's slot begins, or half-duplex modems
-    lose it."""
-    if cfg.mac.slot_s is not None:
-        return cfg.mac.slot_s
-    modem = resolve_modem(cfg.modem, cfg.modem_params)
-    reach = cfg.mac.max_range_m or cfg.max_range_m or DEFAULT_TDMA_RANGE_M
-    c = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else 1450.0  # slowest water
-    from shoal.modems import airtime_s
-
-    return airtime_s(modem, payload_bytes) + cfg.latency_s + reach / c + cfg.mac.guard_s
 
 
 class AcousticChannel:

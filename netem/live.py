@@ -104,6 +104,11 @@ class LiveNetem:
         if clock is None:
             return
         self._clock_q = self.bus.serve(self.keys.clock, clock.encode)
+        if self.channel.cfg.mac.kind == "tdma":
+            how = " (computed: airtime + latency + max propagation + guard)" \
+                if self.channel.cfg.mac.slot_s is None else ""
+            self.log(f"netem: TDMA slot {self.channel.slot_ns * 1e-9:.3f} s{how}, "
+                     f"cycle {self.channel.cycle_ns * 1e-9:.3f} s")
         self.node = node = NetemNode(self.channel, self.bus, self.keys, self.node_hears, wake=self.wake)
         rejects = RejectLog(self.log, "netem")
         next_report = time.monotonic()

@@ -45,3 +45,22 @@ def airtime_s(modem: dict, payload_bytes: int) -> float:
     rate = modem["bitrate_bps"]
     bits = 8 * (modem["header_bytes"] + payload_bytes)
     return modem["preamble_s"] + (0.0 if math.isinf(rate) else bits / rate)
+
+
+DEFAULT_TDMA_RANGE_M = 1500.0
+COORD_FRAME_BYTES = 31          # shoal.frame.FRAME_BYTES
+SLOWEST_WATER_MPS = 1450.0      # when the sound speed varies, size slots for the slowest
+
+
+def tdma_slot_s(cfg, payload_bytes: int = COORD_FRAME_BYTES) -> float:
+    """The TDMA slot of a ``ChannelCfg``: airtime + latency + max propagation + guard (or
+    ``mac.slot_s`` when set). A reception must end before the next sender's slot
+    begins, or half-duplex modems lose it."""
+    if cfg.mac.slot_s is not None:
+        return cfg.mac.slot_s
+    from shoal.scenario import resolve_modem
+
+    modem = resolve_modem(cfg.modem, cfg.modem_params)
+    reach = cfg.mac.max_range_m or cfg.max_range_m or DEFAULT_TDMA_RANGE_M
+    c = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else SLOWEST_WATER_MPS
+    return airtime_s(modem, payload_bytes) + cfg.latency_s + reach / c + cfg.mac.guard_s

@@ -470,6 +470,12 @@ def _validate(scn: Scenario, external: set[str] = frozenset()) -> None:
     for i, w in enumerate(ch.outage_windows):
         if w.end_s <= w.start_s:
             raise ScenarioError(f"channel.outage_windows[{i}].end_s", "must be after start_s")
+    if ch.sound_speed.model == "teos10":
+        try:
+            import gsw  # noqa: F401
+        except ImportError:
+            raise ScenarioError("channel.sound_speed.model", "'teos10' needs the gsw package "
+                                "(pip install gsw), or use 'mackenzie'") from None
     if ch.collisions == "sinr" and ch.snr is None:
         raise ScenarioError("channel.collisions", "'sinr' needs the [channel.snr] chain")
 

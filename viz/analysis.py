@@ -20,6 +20,7 @@ import numpy as np
 
 from shoal import messages as m
 from shoal import scenario as sc
+from shoal.modems import tdma_slot_s
 from shoal.paths import Path, build_path
 from viz.mcap_io import Recording
 
@@ -212,6 +213,12 @@ def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
     ranged = [(ev.range_m, ev.fate == "delivered") for ev in events
               if ev.range_m is not None and ev.reason not in ("too_long", "modem_busy", "superseded")]
     channel["by_range"] = _by_range(ranged)
+    mac = scn.channel.mac
+    channel["mac"] = {"kind": mac.kind, "modem": scn.channel.modem}
+    if mac.kind == "tdma":
+        slot = tdma_slot_s(scn.channel)
+        channel["mac"] |= {"slot_s": _r(slot), "cycle_s": _r(slot * len(scn.vehicle)),
+                           "slot_computed": mac.slot_s is None}
 
     duration = float(grid[-1] - grid[0]) if grid.size else 0.0
     report = {
@@ -299,6 +306,10 @@ def format_report(rep: dict) -> str:
         f"                     delivery ratio {ch['delivery_ratio']}, delay p50 {d['p50']} s, "
         f"p99 {d['p99']} s, max {d['max']} s",
     ]
+    mac = ch.get("mac", {})
+    if mac.get("kind") == "tdma":
+        lines.append(f"  mac tdma: slot {mac['slot_s']} s ({'computed' if mac['slot_computed'] else 'set'}), "
+                     f"cycle {mac['cycle_s']} s, modem {mac['modem']}")
     links = ch.get("per_link", {})
     if links:
         lines.append("  per link          fates  delivered  ratio  dropped")

@@ -8,10 +8,10 @@ import random
 import pytest
 
 from netem import physics as P
-from netem.channel import AcousticChannel, tdma_slot_s
+from netem.channel import AcousticChannel
 from shoal import scenario as sc
 from shoal.frame import CoordFrame, encode_frame
-from shoal.modems import PRESETS, airtime_s
+from shoal.modems import PRESETS, airtime_s, tdma_slot_s
 
 S = 1_000_000_000
 
