@@ -79,6 +79,16 @@ BAD_CASES = {
     "short vector": (lambda r: _vehicle(r, "auv1").update(start_position_m=[1.0, 2.0]),
                      "vehicle[0].start_position_m", "length 3"),
     "no vehicles": (lambda r: r.update(vehicle=[]), "vehicle", "length >= 1"),
+    "unknown modem": (lambda r: r["channel"].update(modem="acme-9000"), "channel.modem", "unknown modem"),
+    "bad modem parameter": (lambda r: r["channel"].update(modem_params={"bitrate_bps": -80}),
+                            "channel.modem_params.bitrate_bps", "> 0"),
+    "unknown modem parameter": (lambda r: r["channel"].update(modem_params={"baud": 80}),
+                                "channel.modem_params.baud", "unknown modem parameter"),
+    "sinr without snr": (lambda r: r["channel"].update(collisions="sinr"), "channel.collisions", "snr"),
+    "window ends before it starts": (
+        lambda r: r["channel"].update(outage_windows=[{"start_s": 5.0, "end_s": 1.0}]),
+        "channel.outage_windows[0].end_s", "after start_s"),
+    "bad mac": (lambda r: r["channel"].update(mac={"kind": "csma"}), "channel.mac.kind", "invalid value"),
 }
 
 
