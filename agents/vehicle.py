@@ -197,20 +197,14 @@ class VehicleNode:
         self.on_used = None       # optional hook (t_ns, rx) for every frame handed to the vehicle
 
     def _on_rx(self, key: str, payload: bytes) -> None:
-        try:
-            msg = m.decode(payload, m.AcommsRx)
-        except m.DecodeError:
-            self.rejected["rx_decode"] += 1
-            return
-        self.inbox.put(msg)
+        msg = m.decode_counted(payload, m.AcommsRx, self.rejected, "rx_decode")
+        if msg is not None:
+            self.inbox.put(msg)
 
     def _on_topology(self, key: str, payload: bytes) -> None:
-        try:
-            msg = m.decode(payload, m.Topology)
-        except m.DecodeError:
-            self.rejected["topology_decode"] += 1
-            return
-        self.topology.put(msg)
+        msg = m.decode_counted(payload, m.Topology, self.rejected, "topology_decode")
+        if msg is not None:
+            self.topology.put(msg)
 
     def announce(self, t_ns: int) -> None:
         msg = m.Announce(t_ns=t_ns, vehicle_id=self.vehicle.id,

@@ -59,10 +59,8 @@ class NetemNode:
     # -- callbacks: decode, check, enqueue ------------------------------------------
     def _on_tx(self, key: str, payload: bytes) -> None:
         kind, vid = self.keys.classify(key)
-        try:
-            msg = m.decode(payload, m.AcommsTx)
-        except m.DecodeError:
-            self.rejected["tx_decode"] += 1
+        msg = m.decode_counted(payload, m.AcommsTx, self.rejected, "tx_decode")
+        if msg is None:
             return
         if msg.vehicle_id != vid:
             self.rejected["tx_key_mismatch"] += 1
@@ -77,10 +75,8 @@ class NetemNode:
 
     def _on_announce(self, key: str, payload: bytes) -> None:
         kind, vid = self.keys.classify(key)
-        try:
-            msg = m.decode(payload, m.Announce)
-        except m.DecodeError:
-            self.rejected["announce_decode"] += 1
+        msg = m.decode_counted(payload, m.Announce, self.rejected, "announce_decode")
+        if msg is None:
             return
         if msg.vehicle_id != vid:
             self.rejected["announce_key_mismatch"] += 1
@@ -88,12 +84,9 @@ class NetemNode:
         self.control.put(msg)
 
     def _on_control(self, key: str, payload: bytes) -> None:
-        try:
-            msg = m.decode(payload, m.ChannelSet)
-        except m.DecodeError:
-            self.rejected["control_decode"] += 1
-            return
-        self.control.put(msg)
+        msg = m.decode_counted(payload, m.ChannelSet, self.rejected, "control_decode")
+        if msg is not None:
+            self.control.put(msg)
 
     def _reconfigure(self, msg: m.ChannelSet, t_ns: int) -> m.ChannelChange:
         """Apply ``channel.*`` assignments to the running channel, validated as at load."""
@@ -119,10 +112,8 @@ class NetemNode:
         with self._nav_lock:
             raw, self._nav_raw = self._nav_raw, {}
         for vid, payload in raw.items():
-            try:
-                msg = m.decode(payload, m.Nav)
-            except m.DecodeError:
-                self.rejected["nav_decode"] += 1
+            msg = m.decode_counted(payload, m.Nav, self.rejected, "nav_decode")
+            if msg is None:
                 continue
             if msg.vehicle_id != vid:
                 self.rejected["nav_key_mismatch"] += 1

@@ -203,6 +203,15 @@ def decode(data: bytes, kind=None) -> AnyMessage:
     return msg
 
 
+def decode_counted(data: bytes, kind, rejected, label: str):
+    """``decode``, or None with ``rejected[label]`` counted: what every node callback does."""
+    try:
+        return decode(data, kind)
+    except DecodeError:
+        rejected[label] += 1
+        return None
+
+
 def decode_json(data: bytes, kind=None) -> AnyMessage:
     try:
         msg = (_json_dec[kind] if kind else _json_dec_any).decode(data)
