@@ -8,6 +8,7 @@ import signal
 import struct
 import subprocess
 import sys
+import time
 
 import msgspec
 
@@ -52,14 +53,16 @@ def garbage(rnd: random.Random, i: int) -> bytes:
 
 def test_garbage_on_every_key_is_counted_and_nothing_good_is_lost(live, tmp_path):
     out = tmp_path / "run.mcap"
-    f = live(rtf=10.0).start_fleet(IDS, 200, out, until_s=5.0)
+    f = live(rtf=10.0).start_fleet(IDS, 300, out, until_s=5.0)
     keys = [k for v in IDS for k in (f.keys.nav(v), f.keys.tx(v), f.keys.rx(v), f.keys.announce(v))]
     keys += [f.keys.topology, f.keys.events]
     rnd = random.Random(2026)
+    t0 = time.monotonic()
     for key in keys:
         for i in range(N_GARBAGE):
             f.bus.publish(key, garbage(rnd, i))
-    assert all(f.t_s(v) < 190 for v in IDS), "the flood must land while the fleet runs"
+    flood_s = time.monotonic() - t0
+    assert all(f.t_s(v) < 290 for v in IDS), f"the flood ({flood_s:.1f} s) must land while the fleet runs"
     for v in IDS:
         assert f.procs[v].wait(timeout=60) == 0, f.log(v)[-800:]
     f.wait_for(lambda: all(v in f.stats and f.stats[v].final for v in IDS), 10, "final agent stats")
@@ -82,12 +85,12 @@ def test_garbage_on_every_key_is_counted_and_nothing_good_is_lost(live, tmp_path
     netem_final = [s for _, s in rec.of_type(m.Stats) if s.role == "netem"]
     assert netem_final and netem_final[-1].rejected.get("tx_key_mismatch", 0) >= N_GARBAGE // 8
     navs = [n for _, n in rec.of_type(m.Nav)]
-    assert {v: sum(1 for n in navs if n.vehicle_id == v) for v in IDS} == {v: 2001 for v in IDS}
+    assert {v: sum(1 for n in navs if n.vehicle_id == v) for v in IDS} == {v: 3001 for v in IDS}
     # the channel decided every good frame exactly as the in-process run does
     sim = tmp_path / "sim.mcap"
-    run(sc.load(PAPER, ["clock.duration_s=200"]), sim)
+    run(sc.load(PAPER, ["clock.duration_s=300"]), sim)
     fates = lambda r: sorted((e.src, e.dst, e.seq, e.fate) for _, e in r.of_type(m.ChannelEvent)  # noqa: E731
-                             if e.t_tx_ns < 190e9)
+                             if e.t_tx_ns < 290e9)
     assert fates(rec) == fates(read_recording(sim))
 
 
