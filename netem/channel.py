@@ -40,7 +40,7 @@ from netem import physics
 from shoal import messages as m
 from shoal.clock import s_to_ns
 from shoal.modems import tdma_slot_s
-from shoal.rng import name_key, stream_base, uniform2_at, uniform_at
+from shoal.rng import name_key, stream_base, uniform2_at, uniform2_vec, uniform_at, uniform_vec
 from shoal.scenario import ChannelCfg, resolve_modem
 
 Vec3 = tuple[float, float, float]
@@ -275,46 +275,19 @@ class AcousticChannel:
         waiting: list[_Reception] = []
         if self._tdma and t_start > t_tx_ns:
             self._waiting[src] = (t_start, waiting)
-        # Hoisted for the per-receiver loop: it runs once per (frame, receiver).
-        links, link_of, dropped = self._links, self._link, self.stats.dropped
-        max_range, outages = self.max_range_m, bool(self._period_ns or self._windows)
-        p_loss, burst, snr_cfg = self._p_loss, self._burst, self._snr
-        plain_bit_errors = snr_cfg is not None and self.cfg.collisions != "sinr"
-        propagation, c_const, latency_ns = self.cfg.propagation, self._c_const, self.latency_ns
-        needs_check, energy, queue = self._needs_arrival_check, self._energy, self._queue
         nbytes = md["header_bytes"] + len(frame)
-        if snr_cfg is not None:
-            sl, k10, alpha, noise_db = md["source_level_db"], snr_cfg.spreading_k * 10.0, self._alpha, \
-                self._noise_db
-        log10, dist = math.log10, math.dist
-        order = self._order
-        for dst in receivers:
-            dst_pos = positions.get(dst) if positions else None
-            rng = dist(src_pos, dst_pos) if src_pos and dst_pos else None
-            if rng is not None and max_range is not None and rng > max_range:
-                events.append(self._drop(src, dst, seq, t_tx_ns, "out_of_range", rng, t_start=t_start))
+        if (positions and src_pos is not None and len(receivers) >= self.VECTOR_MIN
+                and all(d in positions for d in receivers)):
+            cols = self._physics_vec(src, receivers, src_pos, positions, seq, t_start, nbytes)
+        else:
+            cols = self._physics_scalar(src, receivers, src_pos, positions, seq, t_start, nbytes)
+        needs_check, energy, queue, dropped = self._needs_arrival_check, self._energy, self._queue, \
+            self.stats.dropped
+        latency_ns, order = self.latency_ns, self._order
+        for dst, rng, early, power, snr, reason, travel_s in zip(receivers, *cols, strict=True):
+            if early is not None:      # no signal reaches the receiver at all
+                events.append(self._drop(src, dst, seq, t_tx_ns, early, rng, t_start=t_start))
                 continue
-            if outages and not self.link_up(src, dst, t_start):
-                events.append(self._drop(src, dst, seq, t_tx_ns, "outage", rng, t_start=t_start))
-                continue
-            power = snr = None
-            if snr_cfg is not None and rng is not None:
-                r = rng if rng > 1.0 else 1.0
-                power = sl - (k10 * log10(r) + alpha * r)
-                snr = power - noise_db
-            reason = None
-            link = links.get((src, dst)) or link_of(src, dst)
-            if p_loss > 0.0 and uniform_at(link.bernoulli, seq) < p_loss:
-                reason = "bernoulli"
-            elif burst is not None and self._burst_loss(link, seq, t_start):
-                reason = "burst"
-            elif plain_bit_errors and snr is not None and \
-                    uniform_at(link.bit_errors, seq) < self._per(snr, nbytes):
-                reason = "bit_errors"
-            if rng is None or not propagation:
-                travel_s = 0.0
-            else:
-                travel_s = rng / (c_const or self._speed(0.5 * (src_pos[2] + dst_pos[2])))
             t_arr = t_start + latency_ns + int(round((travel_s + air_s) * 1e9))
             rec = _Reception(src, dst, seq, t_tx_ns, t_start, t_arr - air_ns, t_arr, rng, travel_s, power,
                              10 ** (power / 10) if needs_check and power is not None else 0.0, snr, frame,
@@ -335,6 +308,131 @@ class AcousticChannel:
             order += 1
         self._order = order
         return events
+
+    VECTOR_MIN = 8   # receivers from which numpy beats the per-receiver loop (measured)
+
+    def _physics_scalar(self, src, receivers, src_pos, positions, seq, t_start, nbytes):
+        """Per receiver: range, a drop that leaves no signal (out of range, outage), level,
+        SNR, a loss drawn at transmit, travel time. Plain floats."""
+        links, link_of = self._links, self._link
+        max_range, outages = self.max_range_m, bool(self._period_ns or self._windows)
+        p_loss, burst, snr_cfg = self._p_loss, self._burst, self._snr
+        plain_bit_errors = snr_cfg is not None and self.cfg.collisions != "sinr"
+        propagation, c_const = self.cfg.propagation, self._c_const
+        if snr_cfg is not None:
+            md = self.modem
+            sl, k10, alpha, noise_db = md["source_level_db"], snr_cfg.spreading_k * 10.0, self._alpha, \
+                self._noise_db
+        sqrt, log10 = math.sqrt, math.log10
+        out = tuple([] for _ in range(6))
+        rngs, earlies, powers, snrs, reasons, travels = out
+        for dst in receivers:
+            dst_pos = positions.get(dst) if positions else None
+            rng = power = snr = reason = None
+            travel_s = 0.0
+            if src_pos and dst_pos:
+                dx, dy, dz = dst_pos[0] - src_pos[0], dst_pos[1] - src_pos[1], dst_pos[2] - src_pos[2]
+                rng = sqrt(dx * dx + dy * dy + dz * dz)
+            early = None
+            if rng is not None and max_range is not None and rng > max_range:
+                early = "out_of_range"
+            elif outages and not self.link_up(src, dst, t_start):
+                early = "outage"
+            else:
+                if snr_cfg is not None and rng is not None:
+                    r = rng if rng > 1.0 else 1.0
+                    power = sl - (k10 * log10(r) + alpha * r)
+                    snr = power - noise_db
+                link = links.get((src, dst)) or link_of(src, dst)
+                if p_loss > 0.0 and uniform_at(link.bernoulli, seq) < p_loss:
+                    reason = "bernoulli"
+                elif burst is not None and self._burst_loss(link, seq, t_start):
+                    reason = "burst"
+                elif plain_bit_errors and snr is not None and \
+                        uniform_at(link.bit_errors, seq) < self._per(snr, nbytes):
+                    reason = "bit_errors"
+                if rng is not None and propagation:
+                    travel_s = rng / (c_const or self._speed(0.5 * (src_pos[2] + dst_pos[2])))
+            rngs.append(rng)
+            earlies.append(early)
+            powers.append(power)
+            snrs.append(snr)
+            reasons.append(reason)
+            travels.append(travel_s)
+        return out
+
+    def _physics_vec(self, src, receivers, src_pos, positions, seq, t_start, nbytes):
+        """``_physics_scalar`` for many receivers at once, with numpy: the same decisions
+        (the draws are bit-identical; levels may differ in the last bit)."""
+        import numpy as np
+
+        n = len(receivers)
+        links = [self._links.get((src, d)) or self._link(src, d) for d in receivers]
+        P = np.array([positions[d] for d in receivers], dtype=float)
+        d = P - np.array(src_pos, dtype=float)
+        rng = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+        early = [None] * n
+        if self.max_range_m is not None:
+            for i in np.flatnonzero(rng > self.max_range_m).tolist():
+                early[i] = "out_of_range"
+        if self._period_ns or self._windows:
+            for i, dst in enumerate(receivers):
+                if early[i] is None and not self.link_up(src, dst, t_start):
+                    early[i] = "outage"
+        snr_cfg = self._snr
+        power = snr = None
+        if snr_cfg is not None:
+            md = self.modem
+            r = np.maximum(rng, 1.0)
+            power = md["source_level_db"] - (snr_cfg.spreading_k * 10.0 * np.log10(r) + self._alpha * r)
+            snr = power - self._noise_db
+        lost = np.zeros(n, dtype=np.int8)           # 0 none, 1 bernoulli, 2 burst, 3 bit_errors
+        if self._p_loss > 0.0:
+            bern = uniform_vec(np.array([lk.bernoulli for lk in links], dtype=np.uint64), seq)
+            lost[bern < self._p_loss] = 1
+        b = self._burst
+        if b is not None:
+            u, u_loss = uniform2_vec(np.array([lk.burst for lk in links], dtype=np.uint64), seq)
+            known = np.array([lk.bad is not None for lk in links])
+            bad = np.array([bool(lk.bad) for lk in links])
+            dt = np.maximum(0, t_start - np.array([lk.at_ns for lk in links], dtype=np.int64)) * 1e-9
+            s_ = b.p_gb_per_s + b.p_bg_per_s
+            decay = np.exp(-s_ * dt)
+            stay = np.where(bad, (b.p_gb_per_s + b.p_bg_per_s * decay) / s_,
+                            (b.p_bg_per_s + b.p_gb_per_s * decay) / s_)
+            new_bad = np.where(known, np.where(u >= stay, ~bad, bad), u < b.p_gb_per_s / s_)
+            burst_loss = u_loss < np.where(new_bad, b.loss_bad, b.loss_good)
+            for i, lk in enumerate(links):
+                if early[i] is None and lost[i] == 0:     # only frames that reach the draw move the chain
+                    lk.bad, lk.at_ns = bool(new_bad[i]), t_start
+                    if burst_loss[i]:
+                        lost[i] = 2
+        reasons: list[str | None] = [None] * n
+        names = (None, "bernoulli", "burst", "bit_errors")
+        plain_bit_errors = snr is not None and self.cfg.collisions != "sinr"
+        snr_l = snr.tolist() if snr is not None else [None] * n
+        for i in range(n):
+            if early[i] is not None:
+                continue
+            if lost[i]:
+                reasons[i] = names[lost[i]]
+            elif plain_bit_errors and uniform_at(links[i].bit_errors, seq) < self._per(snr_l[i], nbytes):
+                reasons[i] = "bit_errors"
+        rng_l = rng.tolist()
+        if self.cfg.propagation:
+            if self._c_const:
+                travel = (rng / self._c_const).tolist()
+            else:
+                z0, speed = src_pos[2], self._speed
+                travel = [r_ / speed(0.5 * (z0 + p[2])) for r_, p in zip(rng_l, P.tolist(), strict=True)]
+        else:
+            travel = [0.0] * n
+        power_l = power.tolist() if power is not None else [None] * n
+        for i in range(n):
+            if early[i] is not None:
+                power_l[i] = snr_l[i] = None
+                travel[i] = 0.0
+        return rng_l, early, power_l, snr_l, reasons, travel
 
     def safe_release_ns(self, now_ns: int, wanted_ns: int) -> int:
         """How far ahead deliveries may be released. With collisions or half-duplex a

@@ -55,3 +55,28 @@ def uniform2_at(base: int, counter: int) -> tuple[float, float]:
 def uniform(seed: int, key: int, counter: int) -> float:
     """A uniform draw in [0, 1) for (seed, key, counter)."""
     return uniform_at(stream_base(seed, key), counter)
+
+
+def uniform_vec(bases, counter: int):
+    """``uniform_at`` for a numpy array of stream bases (uint64): bit-identical values."""
+    import numpy as np
+
+    u64 = np.uint64
+    z = (bases ^ u64(counter & _M64)) + u64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> u64(30))) * u64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> u64(27))) * u64(0x94D049BB133111EB)
+    z = z ^ (z >> u64(31))
+    return (z >> u64(11)).astype(np.float64) * (1.0 / (1 << 53))
+
+
+def uniform2_vec(bases, counter: int):
+    """``uniform2_at`` for a numpy array of stream bases: two arrays, bit-identical."""
+    import numpy as np
+
+    u64 = np.uint64
+    z = (bases ^ u64(counter & _M64)) + u64(0x9E3779B97F4A7C15)
+    z = (z ^ (z >> u64(30))) * u64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> u64(27))) * u64(0x94D049BB133111EB)
+    z = z ^ (z >> u64(31))
+    return ((z >> u64(32)).astype(np.float64) * (1.0 / (1 << 32)),
+            (z & u64(0xFFFFFFFF)).astype(np.float64) * (1.0 / (1 << 32)))

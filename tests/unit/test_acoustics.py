@@ -169,3 +169,35 @@ def test_aloha_throughput_follows_g_exp_minus_2g():
         expect = G_meas * math.exp(-2 * G_meas)
         sigma = math.sqrt(ok) * air / horizon
         assert abs(S_meas - expect) < 4 * sigma + 0.01, (G, S_meas, expect)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_vector_and_scalar_paths_decide_the_same(seed, monkeypatch):
+    """Many receivers go through numpy, few through plain floats: same fates, same times."""
+    rnd = random.Random(seed)
+    cfg = {"latency_s": 0.2, "modem": rnd.choice(["micromodem-psk5", "nanomodem-v3"]),
+           "sound_speed": {"model": rnd.choice(["constant", "mackenzie"])},
+           "max_range_m": 1500.0, "bernoulli": {"p": 0.1},
+           "burst": {"p_gb_per_s": 0.05, "p_bg_per_s": 0.3, "loss_bad": 0.7},
+           "snr": {"spreading_k": 2.0, "wind_mps": 10.0}, "half_duplex": True,
+           "collisions": rnd.choice(["none", "drop", "sinr"]),
+           "outage": {"period_s": 7.0, "down_fraction": 0.2}}
+    ids = [f"v{i}" for i in range(20)]
+    hears = {d: [s for s in ids if s != d] for d in ids}
+    pos = {v: (rnd.uniform(0, 2500), rnd.uniform(0, 2500), rnd.uniform(0, 100)) for v in ids}
+    sends = sorted((k * 5 * S + rnd.randrange(5 * S), v, k) for k in range(60) for v in ids)
+
+    def decide(vector_min: int):
+        monkeypatch.setattr(AcousticChannel, "VECTOR_MIN", vector_min)
+        ch = channel(cfg, hears, seed=seed)
+        out = []
+        for t, v, k in sends:
+            out += ch.submit(v, k, t, frame(v, k, t), pos)
+            out += [ev for _, ev in ch.due(t)]
+        out += [ev for _, ev in ch.due(10**19)]
+        return sorted((e.src, e.dst, e.seq, e.fate, e.reason, e.t_rx_ns, e.t_start_ns) for e in out)
+
+    vector, scalar = decide(8), decide(10**9)
+    assert len(vector) == 60 * 20 * 19
+    assert vector == scalar
+    assert {r for *_, r, _, _ in vector} >= {None, "bernoulli", "burst", "out_of_range", "outage"}
