@@ -151,6 +151,8 @@ class AcousticChannel:
         self._ir_m = cfg.interference_range_m
         self._c_const = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else None
         self._c_cache: dict[int, float] = {}
+        # numpy only pays when there is per-receiver physics to vectorise
+        self._vector_pays = cfg.snr is not None or cfg.burst is not None or cfg.bernoulli.p > 0
 
     def set_topology(self, hears: dict[str, list[str]]) -> None:
         """``hears[dst]`` lists the senders ``dst`` receives from."""
@@ -276,7 +278,7 @@ class AcousticChannel:
         if self._tdma and t_start > t_tx_ns:
             self._waiting[src] = (t_start, waiting)
         nbytes = md["header_bytes"] + len(frame)
-        if (positions and src_pos is not None and len(receivers) >= self.VECTOR_MIN
+        if (self._vector_pays and positions and src_pos is not None and len(receivers) >= self.VECTOR_MIN
                 and all(d in positions for d in receivers)):
             cols = self._physics_vec(src, receivers, src_pos, positions, seq, t_start, nbytes)
         else:
