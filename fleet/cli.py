@@ -33,7 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = Parser(
         prog="shoal",
         description="Coordinated path following for fleets of AUVs over an unreliable acoustic "
-        "channel: deterministic simulation, recording to MCAP, and analysis.",
+        "channel: a live fleet of OS processes over Zenoh (`shoal up`), a deterministic "
+        "in-process simulation (`shoal sim`), MCAP recordings and their analysis.",
     )
     parser.add_argument("--version", action="version", version=f"shoal {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
