@@ -1,7 +1,11 @@
 """The ``shoal`` command line.
 
+    shoal up SCENARIO [--rtf X] [--duration-s S] [--out RUN.mcap]      the live fleet
+    shoal netem | agent | record ...                                  one live role
+    shoal channel set channel.KEY=VALUE...                            reconfigure netem
     shoal sim SCENARIO [--out RUN.mcap] [--duration-s S] [--seed N] [--set k=v]...
     shoal analyze RUN.mcap [--json] [--plots DIR] [--after-s S]
+    shoal recover BROKEN.mcap -o FIXED.mcap
 
 Exit codes: 0 success, 1 runtime failure, 2 bad input (one line on stderr that
 says what was wrong; no traceback).
