@@ -74,6 +74,17 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--after-s", type=float_arg(strictly_positive=False), default=300.0, metavar="S",
                    help="path errors are reported as maxima over t >= S (default 300)")
 
+    rp = sub.add_parser(
+        "replay", help="a recording through the Rerun bridge, saved as an .rrd file",
+        description="Feed RUN.mcap (from `shoal sim` or `shoal record`) through the same bridge the "
+        "live viewer uses and save it as RUN.rrd: 3-D trajectories, paths, targets, delivered and "
+        "dropped frames, coordination errors, path errors, speeds, delivery ratio, on the sim_time "
+        "timeline. Open it with the Rerun viewer (`rerun RUN.rrd`).",
+    )
+    rp.add_argument("recording", metavar="RUN.mcap")
+    rp.add_argument("--save", required=True, metavar="RUN.rrd")
+    rp.set_defaults(func=cmd_replay)
+
     rc = sub.add_parser(
         "recover", help="rewrite a recording cut short (killed recorder) as a finished MCAP file",
         description="Read BROKEN.mcap as far as it goes and write everything in it (schemas, channels, "
@@ -173,6 +184,26 @@ def cmd_analyze(args) -> int:
         files = write_figures(an, args.plots)
         print(("" if args.quiet else "\n") + "figures: " + ", ".join(str(f) for f in files),
               file=sys.stderr if args.json else sys.stdout)
+    return EXIT_OK
+
+
+def cmd_replay(args) -> int:
+    from viz.mcap_io import read_recording
+    from viz.rerun_bridge import replay_to_rrd
+
+    src, dst = Path(args.recording), Path(args.save)
+    if not src.is_file():
+        raise InputError(f"recording {str(src)!r} not found")
+    if dst.suffix != ".rrd":
+        raise InputError(f"--save {str(dst)!r}: the file must end in .rrd")
+    try:
+        rec = read_recording(src)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    rows = replay_to_rrd(rec, str(dst))
+    print(f"{dst}: {sum(rows.values())} rows on {len(rows)} entities from {src}"
+          + (" (the recording was cut short)" if rec.truncated else ""))
     return EXIT_OK
 
 

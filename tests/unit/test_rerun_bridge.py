@@ -1,0 +1,98 @@
+"""The Rerun bridge: one small function per message type, and a replay read back."""
+
+from __future__ import annotations
+
+import rerun as rr
+from rerun.chunk import RrdReader
+
+from fleet.runner import run
+from shoal import messages as m
+from shoal import scenario as sc
+from tests.conftest import PAPER
+from viz.mcap_io import read_recording
+from viz.rerun_bridge import Bridge, replay_to_rrd, to_archetype
+
+
+def nav(vid: str, t_ns: int, gamma: float) -> m.Nav:
+    return m.Nav(t_ns=t_ns, vehicle_id=vid, position_m=(1.0, 2.0, 3.0), quaternion=(1.0, 0.0, 0.0, 0.0),
+                 rpy_rad=(0.0, 0.0, 0.0), velocity_mps=(0.1, 0.0, 0.0), omega_radps=(0.0, 0.0, 0.0),
+                 gamma=gamma, gamma_dot=0.5, e_m=(0.1, 0.0, 0.0), e_norm_m=0.1,
+                 path_point_m=(1.5, 2.0, 3.0), tau=(1.0, 0.0, 0.0), neighbours_active=1)
+
+
+def test_nav_becomes_body_trail_target_and_series():
+    b = Bridge()
+    items = {p: a for p, a, _ in b.feed(nav("auv1", 0, 10.0))}
+    assert set(items) == {"world/vehicles/auv1", "world/trails/auv1", "world/targets/auv1",
+                          "timeseries/path_error/auv1", "timeseries/speed/auv1"}
+    assert isinstance(to_archetype(items["world/vehicles/auv1"]), rr.Boxes3D)
+    assert isinstance(to_archetype(items["world/targets/auv1"]), rr.Points3D)
+    assert isinstance(items["world/trails/auv1"], rr.LineStrips3D)
+    assert items["timeseries/speed/auv1"] == 0.5               # series samples are plain floats
+    # a second vehicle adds the coordination error of the pair, compared at one time
+    items = {p: a for p, a, _ in b.feed(nav("auv2", 1_000_000_000, 4.0))}
+    assert items["timeseries/coordination/auv1-auv2"] == 10.0 + 0.5 * 1.0 - 4.0   # compared at t = 1 s
+    assert "world/trails/auv2" in items                          # first sample of a second
+    assert "world/trails/auv2" not in {p for p, _, _ in b.feed(nav("auv2", 1_500_000_000, 4.2))}
+
+
+def test_channel_events_become_links_drops_and_delivery_ratio():
+    b = Bridge()
+    b.feed(nav("auv1", 0, 1.0))
+    b.feed(nav("auv2", 0, 1.0))
+    ok = m.ChannelEvent(t_ns=5, src="auv1", dst="auv2", seq=0, t_tx_ns=0, fate="delivered", t_rx_ns=5)
+    lost = m.ChannelEvent(t_ns=5, src="auv2", dst="auv1", seq=0, t_tx_ns=0, fate="dropped", reason="outage")
+    paths = [p for p, _, _ in b.feed(ok)]
+    assert paths == ["world/links/auv1/auv2", "timeseries/delivery_ratio"]
+    paths = [p for p, _, _ in b.feed(lost)]
+    assert paths == ["world/drops/outage", "timeseries/delivery_ratio"]
+    assert b.delivered / b.fates == 0.5
+
+
+def test_other_messages_draw_nothing():
+    b = Bridge()
+    assert b.feed(m.AcommsTx(t_ns=0, vehicle_id="auv1", frame=b"x")) == []
+    assert b.feed(m.Membership(t_ns=0, role="agent", vehicle_id="auv1", change="joined")) == []
+
+
+def test_static_world_has_ned_and_every_path(paper_raw):
+    items = Bridge(sc.from_raw(paper_raw)).static(100.0)
+    paths = [p for p, _, static in items if static]
+    assert paths == ["world", "world/paths/auv1", "world/paths/auv2", "world/paths/auv3"]
+
+
+def test_replay_reads_back_with_rows_matching_the_mcap(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "cfg"))
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
+    mcap = tmp_path / "run.mcap"
+    run(sc.load(PAPER, ["clock.duration_s=30"]), mcap)
+    rec = read_recording(mcap)
+    rrd = tmp_path / "run.rrd"
+    replay_to_rrd(rec, str(rrd))
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(rrd).stream():
+        rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
+    navs = {v: sum(1 for _, n in rec.of_type(m.Nav) if n.vehicle_id == v) for v in ("auv1", "auv2", "auv3")}
+    for v, n in navs.items():
+        assert rows[f"/world/vehicles/{v}"] == n + 1 == 301       # + the static row
+        assert rows[f"/world/paths/{v}"] == 1
+        assert rows[f"/timeseries/path_error/{v}"] == n
+        assert rows[f"/world/trails/{v}"] == 30                 # once a second
+    for pair in ("auv1-auv2", "auv1-auv3", "auv2-auv3"):
+        assert rows[f"/timeseries/coordination/{pair}"] > 0
+    fates = sum(1 for _ in rec.of_type(m.ChannelEvent))
+    assert rows["/timeseries/delivery_ratio"] == fates
+
+
+def test_replay_command(tmp_path, monkeypatch, capsys):
+    from fleet.cli import main
+
+    monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "cfg"))
+    mcap = tmp_path / "run.mcap"
+    run(sc.load(PAPER, ["clock.duration_s=5"]), mcap)
+    assert main(["replay", str(mcap), "--save", str(tmp_path / "x.rrd")]) == 0
+    assert "rows on" in capsys.readouterr().out and (tmp_path / "x.rrd").stat().st_size > 1000
+    assert main(["replay", str(mcap), "--save", str(tmp_path / "x.mcap")]) == 2
+    assert main(["replay", str(tmp_path / "nope.mcap"), "--save", str(tmp_path / "y.rrd")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and ".rrd" in err[0] and "not found" in err[1]

@@ -1,0 +1,206 @@
+"""shoal messages -> Rerun archetypes (rerun-sdk 0.41; every Rerun call of shoal lives in viz/).
+
+The bridge is pure in the sense that matters for tests: ``Bridge.feed(msg)`` returns
+what to log, as ``(entity_path, archetype_or_scalar, static)`` tuples (a time-series
+sample is a plain float, so a replay can batch series into columns), and keeps only
+the small state that derived series need (latest gamma per vehicle, trails, delivery
+counts). ``log_to(stream, items, t_ns)`` writes them on the ``sim_time`` timeline:
+simulation time from the messages' stamps, never wall time. World frame NED
+(RIGHT_HAND_Z_DOWN). Trails are redrawn once a second of simulation time (every
+tenth nav sample): a 300-point strip at 10 Hz costs more than everything else.
+
+Entity layout:
+
+    world/paths/<vid>                 the vehicle's path (static line strip)
+    world/vehicles/<vid>              the vehicle: an oriented box, one colour per vehicle
+    world/trails/<vid>                its recent trail
+    world/targets/<vid>               p_d(gamma), the point it chases
+    world/links/<src>/<dst>           a delivered frame: sender (at transmit) -> receiver
+    world/drops/<reason>              where frames were lost, by reason
+    timeseries/coordination/<a>-<b>   gamma_a - gamma_b
+    timeseries/path_error/<vid>       |e|
+    timeseries/speed/<vid>            gamma-dot (v_r)
+    timeseries/delivery_ratio         delivered / fates so far
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import rerun as rr
+
+from shoal import messages as m
+from shoal import scenario as sc
+from shoal.paths import build_path
+
+PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+TRAIL = 300                     # nav samples per trail (30 s at 10 Hz)
+BODY_HALF_SIZES = (0.8, 0.1, 0.1)   # REMUS 100 is 1.6 m long, 0.19 m in diameter
+TARGET_RADIUS_M = 0.15
+TRAIL_EVERY_NS = 1_000_000_000      # redraw trails once a second of sim time ...
+TRAIL_WINDOW_NS = 100_000_000       # ... on the first nav sample of each second
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """A vehicle's body at one time (logged as an oriented box)."""
+
+    center: tuple[float, float, float]
+    xyzw: tuple[float, float, float, float]
+    colour: tuple[int, int, int]
+    label: str
+
+
+@dataclass(frozen=True, slots=True)
+class Point:
+    """A marker at one time (logged as a point)."""
+
+    position: tuple[float, float, float]
+    colour: tuple[int, int, int]
+
+
+def to_archetype(value):
+    """The Rerun archetype for one bridge item (floats are time-series samples)."""
+    match value:
+        case float():
+            return rr.Scalars([value])
+        case Pose():
+            return rr.Boxes3D(centers=[value.center], half_sizes=[BODY_HALF_SIZES],
+                              quaternions=[rr.Quaternion(xyzw=value.xyzw)], colors=[value.colour],
+                              labels=[value.label])
+        case Point():
+            return rr.Points3D([value.position], colors=[value.colour], radii=TARGET_RADIUS_M)
+    return value
+
+
+class Bridge:
+    def __init__(self, scn: sc.Scenario | None = None) -> None:
+        self.scn = scn
+        self.colours: dict[str, tuple[int, int, int]] = {}
+        self.gamma: dict[str, tuple[int, float, float]] = {}
+        self.trails: dict[str, deque] = {}
+        self.positions: dict[str, tuple[float, float, float]] = {}
+        self.delivered = self.fates = 0
+
+    def colour(self, vid: str) -> tuple[int, int, int]:
+        c = self.colours.get(vid)
+        if c is None:
+            c = self.colours[vid] = PALETTE[len(self.colours) % len(PALETTE)]
+        return c
+
+    def static(self, duration_s: float | None = None) -> list[tuple[str, object, bool]]:
+        """The world frame and every vehicle's path, sampled over the gamma it will cover."""
+        out: list[tuple[str, object, bool]] = [("world", rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, True)]
+        if self.scn is None:
+            return out
+        dur = duration_s if duration_s is not None else self.scn.clock.duration_s
+        for v in self.scn.vehicle:
+            g = np.linspace(v.gamma0 - 5.0, v.gamma0 + self.scn.fleet.speed * dur + 5.0, 800)
+            p, _, _ = build_path(self.scn.paths[v.path], v.path_offset_m).eval_array(g)
+            out.append((f"world/paths/{v.id}", rr.LineStrips3D([p], colors=[self.colour(v.id)], radii=0.05),
+                        True))
+        return out
+
+    def feed(self, msg: m.Message) -> list[tuple[str, object, bool]]:
+        match msg:
+            case m.Nav():
+                return self.nav(msg)
+            case m.ChannelEvent():
+                return self.event(msg)
+            case _:
+                return []
+
+    def nav(self, nav: m.Nav) -> list[tuple[str, object, bool]]:
+        vid, c = nav.vehicle_id, self.colour(nav.vehicle_id)
+        w, x, y, z = nav.quaternion
+        self.positions[vid] = nav.position_m
+        trail = self.trails.setdefault(vid, deque(maxlen=TRAIL))
+        trail.append(nav.position_m)
+        out = [
+            (f"world/vehicles/{vid}", Pose(nav.position_m, (x, y, z, w), c, vid), False),
+            (f"world/targets/{vid}", Point(nav.path_point_m, c), False),
+            (f"timeseries/path_error/{vid}", nav.e_norm_m, False),
+            (f"timeseries/speed/{vid}", nav.gamma_dot, False),
+        ]
+        if nav.t_ns % TRAIL_EVERY_NS < TRAIL_WINDOW_NS:
+            out.append((f"world/trails/{vid}", rr.LineStrips3D([list(trail)], colors=[c], radii=0.03), False))
+        self.gamma[vid] = (nav.t_ns, nav.gamma, nav.gamma_dot)
+        for a, b in itertools.combinations(sorted(self.gamma), 2):
+            if vid not in (a, b):
+                continue
+            # compare at this message's time: the other's latest sample, moved along at its rate
+            ta, ga, ra = self.gamma[a]
+            tb, gb, rb = self.gamma[b]
+            err = (ga + ra * (nav.t_ns - ta) * 1e-9) - (gb + rb * (nav.t_ns - tb) * 1e-9)
+            out.append((f"timeseries/coordination/{a}-{b}", err, False))
+        return out
+
+    def event(self, ev: m.ChannelEvent) -> list[tuple[str, object, bool]]:
+        self.fates += 1
+        out = []
+        src, dst = self.positions.get(ev.src), self.positions.get(ev.dst)
+        if ev.fate == "delivered":
+            self.delivered += 1
+            if src and dst:
+                out.append((f"world/links/{ev.src}/{ev.dst}",
+                            rr.LineStrips3D([[src, dst]], colors=[self.colour(ev.src)], radii=0.02), False))
+        elif dst:
+            out.append((f"world/drops/{ev.reason}", rr.Points3D([dst], colors=[(200, 0, 0)], radii=0.1,
+                                                                labels=[f"{ev.src}->{ev.dst}"]), False))
+        out.append(("timeseries/delivery_ratio", self.delivered / self.fates, False))
+        return out
+
+
+def log_to(stream: rr.RecordingStream, items, t_ns: int | None) -> None:
+    if t_ns is not None:
+        stream.set_time("sim_time", duration=t_ns * 1e-9)
+    for path, value, static in items:
+        stream.log(path, to_archetype(value), static=static)
+
+
+def replay_to_rrd(recording, out_path: str, application_id: str = "shoal") -> dict[str, int]:
+    """Every nav and channel event of a decoded recording, through the bridge, into an .rrd.
+    Returns the number of rows logged per entity path."""
+    scn = sc.from_raw(recording.scenario) if recording.scenario else None
+    stream = rr.RecordingStream(application_id, recording_id=application_id)
+    stream.save(out_path)
+    bridge = Bridge(scn)
+    rows: dict[str, int] = {}
+    log_to(stream, bridge.static(), None)
+    # Samples that repeat at 10 Hz go out as columns, one call per entity, at the end.
+    series: dict[str, tuple[list[float], list]] = {}     # path -> (times s, samples)
+    for _, msg in sorted(((getattr(x, "t_ns", 0), i), x) for i, (_, x) in enumerate(recording.messages)):
+        items = bridge.feed(msg)
+        if not items:
+            continue
+        world = []
+        for item in items:
+            path, value, _ = item
+            rows[path] = rows.get(path, 0) + 1
+            if isinstance(value, float | Pose | Point):
+                ts, vs = series.setdefault(path, ([], []))
+                ts.append(msg.t_ns * 1e-9)
+                vs.append(value)
+            else:
+                world.append(item)
+        log_to(stream, world, msg.t_ns)
+    for path, (ts, vs) in series.items():
+        index = [rr.TimeColumn("sim_time", duration=ts)]
+        first = vs[0]
+        if isinstance(first, float):
+            columns = rr.Scalars.columns(scalars=vs)
+        elif isinstance(first, Pose):
+            stream.log(path, rr.Boxes3D.from_fields(half_sizes=[BODY_HALF_SIZES], colors=[first.colour],
+                                                    labels=[first.label]), static=True)
+            columns = rr.Boxes3D.columns(centers=[v.center for v in vs], quaternions=[v.xyzw for v in vs])
+        else:
+            stream.log(path, rr.Points3D.from_fields(colors=[first.colour], radii=TARGET_RADIUS_M),
+                       static=True)
+            columns = rr.Points3D.columns(positions=[v.position for v in vs])
+        stream.send_columns(path, indexes=index, columns=columns)
+    stream.flush()
+    return rows
