@@ -83,7 +83,7 @@ def register(sub) -> None:
     n.add_argument("--lookahead-ms", type=float_arg(strictly_positive=False), default=20.0, metavar="MS",
                    help="release deliveries this much wall time before their arrival time; receivers "
                    "hold them until then, which absorbs transport jitter (default 20)")
-    n.add_argument("--wait-for", action="append", default=[], choices=("recorder",),
+    n.add_argument("--wait-for", action="append", default=[], choices=("recorder", "viewer"),
                    help="also wait for this process before starting the clock")
     add_scenario_args(n)
     add_zenoh_args(n, listen=[DEFAULT_NETEM], connect=[])
@@ -143,6 +143,28 @@ def register(sub) -> None:
     c.add_argument("--timeout-s", type=float_arg(strictly_positive=True), default=5.0, metavar="S")
     add_zenoh_args(c, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM])
     c.set_defaults(func=cmd_channel)
+
+    v = sub.add_parser(
+        "view", help="watch a live fleet in Rerun: web viewer (default), native viewer, or a file",
+        description="Subscribe to the fleet and draw it with the Rerun bridge: 3-D paths, bodies, "
+        "trails, targets, frames delivered and dropped, and the time series. By default serves the "
+        "Rerun web viewer on 127.0.0.1 (--web-port) and prints the URL to open; --viewer URL sends to "
+        "a running native viewer; --save writes an .rrd file. If drawing falls behind, the oldest "
+        "telemetry is dropped (counted), never the fleet's own traffic.",
+    )
+    v.add_argument("--scenario", "-s", required=True, metavar="SCENARIO")
+    v.add_argument("--web-port", type=int, default=9090, metavar="PORT",
+                   help="web viewer port (default 9090)")
+    v.add_argument("--grpc-port", type=int, default=9876, metavar="PORT",
+                   help="the viewer's data port (default 9876)")
+    v.add_argument("--bind", default="127.0.0.1",
+                   help="address the web viewer listens on (default 127.0.0.1; 0.0.0.0 only in a container)")
+    out = v.add_mutually_exclusive_group()
+    out.add_argument("--viewer", metavar="URL", help="a native viewer's gRPC URL instead of the web viewer")
+    out.add_argument("--save", metavar="RUN.rrd", help="write an .rrd file instead of serving a viewer")
+    add_scenario_args(v)
+    add_zenoh_args(v, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM])
+    v.set_defaults(func=cmd_view)
 
     r = sub.add_parser(
         "record", help="record every message of a live fleet to MCAP",
@@ -306,6 +328,42 @@ def cmd_channel(args) -> int:
         if not ans.applied:
             raise InputError(f"netem refused the change: {ans.error}")
         print(f"applied at t = {ans.t_ns * 1e-9:.2f} s: {', '.join(ans.assignments)}")
+    return EXIT_OK
+
+
+def cmd_view(args) -> int:
+    from viz.live_view import LiveViewer, WebViewer, open_stream
+
+    scn, _ = load_scenario(args)
+    if args.print_config:
+        return _print_config(scn)
+    for port in (args.web_port, args.grpc_port):
+        if not 1 <= port <= 65535:
+            raise InputError(f"port {port} must be in 1..65535")
+    if args.save and not args.save.endswith(".rrd"):
+        raise InputError(f"--save {args.save!r}: the file must end in .rrd")
+    web = None
+    if not (args.save or args.viewer):
+        web = WebViewer(args.web_port, args.grpc_port, args.bind)
+        if not web.wait_ready():
+            web.close()
+            log(f"view: the Rerun web viewer did not come up on {args.bind}:{args.web_port} "
+                "(port taken?); try --web-port/--grpc-port")
+            return 1
+        print(f"open {web.page_url}", flush=True)
+    try:
+        with live_session(args) as (bus, stop):
+            stream = open_stream(args.save, args.viewer, web)
+            viewer = LiveViewer(bus, Keys(scn.fleet.name), stream, scn)
+            log(f"view: fleet {scn.fleet.name}" + (f" -> {args.save}" if args.save else ""))
+            try:
+                viewer.run(stop)
+            finally:
+                viewer.close()
+            log(f"view: drew {viewer.drawn} messages, dropped {viewer.dropped} (behind)")
+    finally:
+        if web is not None:
+            web.close()
     return EXIT_OK
 
 

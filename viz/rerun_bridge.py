@@ -155,6 +155,25 @@ class Bridge:
         return out
 
 
+def blueprint():
+    """The first screen: the 3-D world beside the time series that tell the story."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="world", name="fleet (NED)"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="timeseries/coordination", name="coordination errors"),
+                rrb.TimeSeriesView(origin="timeseries/path_error", name="path-following error |e| [m]"),
+                rrb.TimeSeriesView(origin="timeseries/speed", name="gamma-dot"),
+                rrb.TimeSeriesView(origin="timeseries/delivery_ratio", name="delivery ratio"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
 def log_to(stream: rr.RecordingStream, items, t_ns: int | None) -> None:
     if t_ns is not None:
         stream.set_time("sim_time", duration=t_ns * 1e-9)
@@ -167,7 +186,7 @@ def replay_to_rrd(recording, out_path: str, application_id: str = "shoal") -> di
     Returns the number of rows logged per entity path."""
     scn = sc.from_raw(recording.scenario) if recording.scenario else None
     stream = rr.RecordingStream(application_id, recording_id=application_id)
-    stream.save(out_path)
+    stream.save(out_path, default_blueprint=blueprint())
     bridge = Bridge(scn)
     rows: dict[str, int] = {}
     log_to(stream, bridge.static(), None)

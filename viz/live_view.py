@@ -1,0 +1,135 @@
+"""The live viewer: a fleet's messages through the Rerun bridge, as they come.
+
+Subscribes to ``shoal/<fleet>/**`` (nav and channel events are drawn). Callbacks only
+append to a bounded ring buffer: if the bridge falls behind, the oldest telemetry is
+dropped (and counted), never the simulation's own frames; the viewer cannot slow the
+fleet. Where it draws: a native viewer (``--connect URL``), a file (``--save``), or the
+Rerun web viewer served on 127.0.0.1 by the ``rerun`` binary of rerun-sdk (started as
+its own process group, analytics disabled in a private config directory).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from collections import deque
+from pathlib import Path
+from urllib.parse import quote
+
+import rerun as rr
+
+from shoal import messages as m
+from shoal import scenario as sc
+from shoal.keys import Keys
+from viz.rerun_bridge import Bridge, blueprint, log_to
+
+RING = 50_000
+
+
+class LiveViewer:
+    def __init__(self, bus, keys: Keys, stream: rr.RecordingStream, scn: sc.Scenario | None,
+                 ring: int = RING) -> None:
+        self.keys, self.stream = keys, stream
+        self.bridge = Bridge(scn)
+        self.ring: deque = deque(maxlen=ring)
+        self.dropped = 0
+        self.drawn = 0
+        self.wake = threading.Event()
+        self._sub = bus.subscribe(keys.everything, self._on_msg)
+        self._token = bus.declare_token(keys.alive("viewer", "viewer"))
+        log_to(stream, self.bridge.static(), None)
+
+    def _on_msg(self, key: str, payload: bytes) -> None:
+        kind, _ = self.keys.classify(key)
+        if kind not in ("nav", "events"):
+            return
+        if len(self.ring) == self.ring.maxlen:
+            self.dropped += 1        # the oldest sample goes: telemetry, not the fleet's frames
+        self.ring.append(payload)
+        self.wake.set()
+
+    def drain(self) -> int:
+        n = 0
+        while self.ring:
+            try:
+                msg = m.decode(self.ring.popleft())
+            except (m.DecodeError, IndexError):
+                continue
+            items = self.bridge.feed(msg)
+            if items:
+                log_to(self.stream, items, msg.t_ns)
+                n += 1
+        self.drawn += n
+        return n
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            self.wake.wait(0.1)
+            self.wake.clear()
+            self.drain()
+        self.drain()
+
+    def close(self) -> None:
+        self._token.undeclare()
+        self._sub.undeclare()
+        self.stream.flush()
+
+
+class WebViewer:
+    """``rerun --serve-web`` bound to 127.0.0.1 (or ``bind``), in its own process group."""
+
+    def __init__(self, web_port: int, grpc_port: int, bind: str = "127.0.0.1") -> None:
+        self.web_port, self.grpc_port, self.bind = web_port, grpc_port, bind
+        self._cfg = tempfile.mkdtemp(prefix="shoal-rerun-")
+        self.env = {**os.environ, "XDG_CONFIG_HOME": self._cfg, "XDG_DATA_HOME": self._cfg}
+        exe = Path(sys.executable).with_name("rerun")
+        self.exe = str(exe) if exe.exists() else "rerun"
+        subprocess.run([self.exe, "analytics", "disable"], env=self.env, capture_output=True, timeout=60,
+                       check=False)
+        self.proc = subprocess.Popen(
+            [self.exe, "--serve-web", "--bind", bind, "--port", str(grpc_port),
+             "--web-viewer-port", str(web_port)],
+            env=self.env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+    @property
+    def grpc_url(self) -> str:
+        return f"rerun+http://127.0.0.1:{self.grpc_port}/proxy"
+
+    @property
+    def page_url(self) -> str:
+        return f"http://127.0.0.1:{self.web_port}/?url={quote(self.grpc_url, safe='')}&renderer=webgl"
+
+    def wait_ready(self, timeout_s: float = 30.0) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{self.web_port}/", timeout=1) as r:
+                    if r.status == 200:
+                        return True
+            except OSError:
+                time.sleep(0.2)       # polling a server that is starting: bounded by the deadline
+        return False
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                os.killpg(self.proc.pid, signal.SIGTERM)
+                self.proc.wait(timeout=10)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                os.killpg(self.proc.pid, signal.SIGKILL)
+
+
+def open_stream(save: str | None, connect: str | None, web: WebViewer | None) -> rr.RecordingStream:
+    stream = rr.RecordingStream("shoal", recording_id=f"live-{int(time.time())}")
+    bp = blueprint()
+    if save:
+        stream.save(save, default_blueprint=bp)
+    elif connect or web:
+        stream.connect_grpc(connect or web.grpc_url, default_blueprint=bp)
+    return stream
