@@ -61,7 +61,7 @@ class SleepNoise(threading.Thread):
 
 def up(scenario: Path, rtf: float, duration_s: float, out: Path, sets=()) -> subprocess.CompletedProcess:
     argv = [*CLI, "up", str(scenario), "--rtf", str(rtf), "--duration-s", str(duration_s),
-            "--out", str(out), "--no-analyze", *[a for s in sets for a in ("--set", s)]]
+            "--out", str(out), "--no-analyze", "--no-view", *[a for s in sets for a in ("--set", s)]]
     return subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=600, check=False)
 
 
@@ -231,7 +231,8 @@ def bench_twenty(tmp: Path, quick: bool) -> None:
     twenty_vehicle_scenario(scn)
     dur = 15.0 if quick else 40.0
     out = tmp / "twenty.mcap"
-    argv = [*CLI, "up", str(scn), "--rtf", "1", "--duration-s", str(dur), "--out", str(out), "--no-analyze"]
+    argv = [*CLI, "up", str(scn), "--rtf", "1", "--duration-s", str(dur), "--out", str(out), "--no-analyze",
+            "--no-view"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     samples: dict[int, tuple[float, int, float]] = {}
     t_end = time.monotonic() + dur + 60

@@ -117,14 +117,22 @@ def cmd_up(args) -> int:
         fh.close()
 
     # Every child before the launcher opens Zenoh: forking is only safe without threads.
-    spawn("netem", ["netem", "-s", args.scenario, "--rtf", repr(args.rtf), "-l", endpoint,
-                    "--wait-for", "recorder", *sets])
+    view = not args.no_view
+    waits = ["--wait-for", "recorder"] + (["--wait-for", "viewer"] if view else [])
+    spawn("netem", ["netem", "-s", args.scenario, "--rtf", repr(args.rtf), "-l", endpoint, *waits, *sets])
     spawn("record", ["record", "-s", args.scenario, "-o", str(out), "-e", endpoint, *sets])
+    if view:
+        spawn("view", ["view", "-s", args.scenario, "-e", endpoint, "--web-port", str(args.web_port),
+                       "--grpc-port", str(args.grpc_port), *sets])
     for v in scn.vehicle:
         spawn(v.id, ["agent", "-s", args.scenario, "--id", v.id, "-e", endpoint, *sets])
     agents = [v.id for v in scn.vehicle]
     print(f"shoal up: fleet {scn.fleet.name}, {len(agents)} vehicles, rtf {args.rtf:g}, "
           f"netem on {endpoint}; logs in {logs}/", file=sys.stderr)
+    if view:
+        from viz.live_view import viewer_url
+
+        print(f"shoal up: watch it at {viewer_url(args.web_port, args.grpc_port)}", file=sys.stderr)
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -144,7 +152,7 @@ def cmd_up(args) -> int:
         while not stop.is_set():
             if all(children[a].poll() is not None for a in agents):
                 break
-            for name in ("netem", "record"):
+            for name in ("netem", "record"):       # the viewer is optional: not in this list
                 if children[name].poll() is not None:
                     print(f"\nshoal up: {name} exited early (code {children[name].returncode}); "
                           f"see {logs / (name + '.log')}", file=sys.stderr)
@@ -161,7 +169,8 @@ def cmd_up(args) -> int:
             sys.stderr.write(f"\r{status.line(duration)}\n")
     finally:
         bus.close()
-        for name in agents + ["record", "netem"]:   # recorder before netem: it finishes its file
+        # the viewer and the recorder before netem: they finish their files
+        for name in agents + (["view"] if view else []) + ["record", "netem"]:
             p = children[name]
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
@@ -172,7 +181,10 @@ def cmd_up(args) -> int:
                     p.wait()
                     failed = True
     codes = {n: p.returncode for n, p in children.items()}
-    bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
+    bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT) and n != "view"}
+    if view and codes.get("view") not in (0, -signal.SIGINT):
+        print(f"shoal up: the viewer failed (code {codes.get('view')}; port taken? see "
+              f"{logs / 'view.log'}); the run itself is unaffected", file=sys.stderr)
     if bad:
         print(f"shoal up: children failed: {bad}; logs in {logs}/", file=sys.stderr)
         failed = True

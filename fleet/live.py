@@ -126,6 +126,11 @@ def register(sub) -> None:
     u.add_argument("--seed", type=seed_arg, metavar="N", help="random seed (overrides seed)")
     u.add_argument("--out", "-o", metavar="RUN.mcap", help="recording (default runs/<name>-live.mcap)")
     u.add_argument("--no-analyze", action="store_true", help="do not print the analysis at the end")
+    u.add_argument("--no-view", action="store_true", help="do not start the Rerun web viewer")
+    u.add_argument("--web-port", type=int, default=9090, metavar="PORT",
+                   help="web viewer port (default 9090)")
+    u.add_argument("--grpc-port", type=int, default=9876, metavar="PORT",
+                   help="viewer data port (default 9876)")
     add_scenario_args(u)
     u.set_defaults(func=_cmd_up)
 

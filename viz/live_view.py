@@ -81,6 +81,12 @@ class LiveViewer:
         self.stream.flush()
 
 
+def viewer_url(web_port: int, grpc_port: int) -> str:
+    """The page to open: the web viewer, pointed at its data port (WebGL: no WebGPU here)."""
+    grpc = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+    return f"http://127.0.0.1:{web_port}/?url={quote(grpc, safe='')}&renderer=webgl"
+
+
 class WebViewer:
     """``rerun --serve-web`` bound to 127.0.0.1 (or ``bind``), in its own process group."""
 
@@ -103,7 +109,7 @@ class WebViewer:
 
     @property
     def page_url(self) -> str:
-        return f"http://127.0.0.1:{self.web_port}/?url={quote(self.grpc_url, safe='')}&renderer=webgl"
+        return viewer_url(self.web_port, self.grpc_port)
 
     def wait_ready(self, timeout_s: float = 30.0) -> bool:
         deadline = time.monotonic() + timeout_s

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from fleet.launcher import free_port
 from fleet.runner import run
 from shoal import messages as m
 from shoal import scenario as sc
@@ -25,9 +26,11 @@ def test_shoal_up_reproduces_the_in_process_run(tmp_path):
     out = tmp_path / "up.mcap"
     proc = subprocess.run(
         [sys.executable, "-m", "fleet.cli", "up", str(PAPER), "--rtf", "50", "--duration-s", "300",
-         "--out", str(out)], capture_output=True, text=True, timeout=120, cwd=ROOT, check=False)
+         "--out", str(out), "--web-port", str(free_port()), "--grpc-port", str(free_port())],
+        capture_output=True, text=True, timeout=120, cwd=ROOT, check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "coordination error" in proc.stdout          # the analyze summary at the end
+    assert "watch it at http://127.0.0.1:" in proc.stderr and "viewer failed" not in proc.stderr
     live = analyze(read_recording(out))
     sim_out = tmp_path / "sim.mcap"
     run(sc.load(PAPER, ["clock.duration_s=300"]), sim_out)
