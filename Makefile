@@ -32,6 +32,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_sim.py
 	$(PY) bench/bench_channel.py
 	$(PY) bench/bench_live.py
+	$(PY) bench/bench_view.py
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache *.egg-info

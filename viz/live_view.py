@@ -27,7 +27,7 @@ import rerun as rr
 from shoal import messages as m
 from shoal import scenario as sc
 from shoal.keys import Keys
-from viz.rerun_bridge import Bridge, blueprint, log_to
+from viz.rerun_bridge import Bridge, blueprint, log_batch, log_to
 
 RING = 50_000
 
@@ -55,7 +55,8 @@ class LiveViewer:
         self.wake.set()
 
     def drain(self) -> int:
-        n = 0
+        """Draw what has arrived, as one batch (repeating samples sent as columns)."""
+        batch = []
         while self.ring:
             try:
                 msg = m.decode(self.ring.popleft())
@@ -63,10 +64,11 @@ class LiveViewer:
                 continue
             items = self.bridge.feed(msg)
             if items:
-                log_to(self.stream, items, msg.t_ns)
-                n += 1
-        self.drawn += n
-        return n
+                batch.append((msg.t_ns, items))
+        if batch:
+            log_batch(self.stream, batch)
+        self.drawn += len(batch)
+        return len(batch)
 
     def run(self, stop: threading.Event) -> None:
         while not stop.is_set():

@@ -41,6 +41,7 @@ PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
 TRAIL = 300                     # nav samples per trail (30 s at 10 Hz)
 BODY_HALF_SIZES = (0.8, 0.1, 0.1)   # REMUS 100 is 1.6 m long, 0.19 m in diameter
 TARGET_RADIUS_M = 0.15
+ALL_PAIRS_UP_TO = 4
 TRAIL_EVERY_NS = 1_000_000_000      # redraw trails once a second of sim time ...
 TRAIL_WINDOW_NS = 100_000_000       # ... on the first nav sample of each second
 
@@ -129,15 +130,23 @@ class Bridge:
         if nav.t_ns % TRAIL_EVERY_NS < TRAIL_WINDOW_NS:
             out.append((f"world/trails/{vid}", rr.LineStrips3D([list(trail)], colors=[c], radii=0.03), False))
         self.gamma[vid] = (nav.t_ns, nav.gamma, nav.gamma_dot)
-        for a, b in itertools.combinations(sorted(self.gamma), 2):
-            if vid not in (a, b):
-                continue
+        for a, b in self._pairs_of(vid):
             # compare at this message's time: the other's latest sample, moved along at its rate
             ta, ga, ra = self.gamma[a]
             tb, gb, rb = self.gamma[b]
             err = (ga + ra * (nav.t_ns - ta) * 1e-9) - (gb + rb * (nav.t_ns - tb) * 1e-9)
             out.append((f"timeseries/coordination/{a}-{b}", err, False))
         return out
+
+    def _pairs_of(self, vid: str):
+        """Pairs drawn: all of them up to ALL_PAIRS_UP_TO vehicles; beyond, neighbours only
+        (20 vehicles would otherwise log 190 series at 10 Hz each)."""
+        known = sorted(self.gamma)
+        if len(known) <= ALL_PAIRS_UP_TO or self.scn is None:
+            return [(a, b) for a, b in itertools.combinations(known, 2) if vid in (a, b)]
+        nbrs = {v.id: set(v.hears) for v in self.scn.vehicle}
+        return [tuple(sorted((vid, o))) for o in known if o != vid
+                and (o in nbrs.get(vid, ()) or vid in nbrs.get(o, ()))]
 
     def event(self, ev: m.ChannelEvent) -> list[tuple[str, object, bool]]:
         self.fates += 1
@@ -181,34 +190,25 @@ def log_to(stream: rr.RecordingStream, items, t_ns: int | None) -> None:
         stream.log(path, to_archetype(value), static=static)
 
 
-def replay_to_rrd(recording, out_path: str, application_id: str = "shoal") -> dict[str, int]:
-    """Every nav and channel event of a decoded recording, through the bridge, into an .rrd.
-    Returns the number of rows logged per entity path."""
-    scn = sc.from_raw(recording.scenario) if recording.scenario else None
-    stream = rr.RecordingStream(application_id, recording_id=application_id)
-    stream.save(out_path, default_blueprint=blueprint())
-    bridge = Bridge(scn)
+def log_batch(stream: rr.RecordingStream, timed_items) -> dict[str, int]:
+    """Log ``[(t_ns, items), ...]``: repeating samples (floats, poses, points) grouped into
+    one column send per entity, everything else logged as it comes. Returns rows per path."""
     rows: dict[str, int] = {}
-    log_to(stream, bridge.static(), None)
-    # Samples that repeat at 10 Hz go out as columns, one call per entity, at the end.
     series: dict[str, tuple[list[float], list]] = {}     # path -> (times s, samples)
-    for _, msg in sorted(((getattr(x, "t_ns", 0), i), x) for i, (_, x) in enumerate(recording.messages)):
-        items = bridge.feed(msg)
-        if not items:
-            continue
+    for t_ns, items in timed_items:
         world = []
         for item in items:
             path, value, _ = item
             rows[path] = rows.get(path, 0) + 1
             if isinstance(value, float | Pose | Point):
                 ts, vs = series.setdefault(path, ([], []))
-                ts.append(msg.t_ns * 1e-9)
+                ts.append(t_ns * 1e-9)
                 vs.append(value)
             else:
                 world.append(item)
-        log_to(stream, world, msg.t_ns)
+        if world:
+            log_to(stream, world, t_ns)
     for path, (ts, vs) in series.items():
-        index = [rr.TimeColumn("sim_time", duration=ts)]
         first = vs[0]
         if isinstance(first, float):
             columns = rr.Scalars.columns(scalars=vs)
@@ -220,6 +220,19 @@ def replay_to_rrd(recording, out_path: str, application_id: str = "shoal") -> di
             stream.log(path, rr.Points3D.from_fields(colors=[first.colour], radii=TARGET_RADIUS_M),
                        static=True)
             columns = rr.Points3D.columns(positions=[v.position for v in vs])
-        stream.send_columns(path, indexes=index, columns=columns)
+        stream.send_columns(path, indexes=[rr.TimeColumn("sim_time", duration=ts)], columns=columns)
+    return rows
+
+
+def replay_to_rrd(recording, out_path: str, application_id: str = "shoal") -> dict[str, int]:
+    """Every nav and channel event of a decoded recording, through the bridge, into an .rrd.
+    Returns the number of rows logged per entity path."""
+    scn = sc.from_raw(recording.scenario) if recording.scenario else None
+    stream = rr.RecordingStream(application_id, recording_id=application_id)
+    stream.save(out_path, default_blueprint=blueprint())
+    bridge = Bridge(scn)
+    log_to(stream, bridge.static(), None)
+    ordered = sorted(((getattr(x, "t_ns", 0), i), x) for i, (_, x) in enumerate(recording.messages))
+    rows = log_batch(stream, ((msg.t_ns, bridge.feed(msg)) for _, msg in ordered))
     stream.flush()
     return rows
