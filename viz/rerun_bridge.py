@@ -224,12 +224,16 @@ def log_batch(stream: rr.RecordingStream, timed_items) -> dict[str, int]:
     return rows
 
 
-def replay_to_rrd(recording, out_path: str, application_id: str = "shoal") -> dict[str, int]:
-    """Every nav and channel event of a decoded recording, through the bridge, into an .rrd.
-    Returns the number of rows logged per entity path."""
+def replay_to_rrd(recording, out_path: str | None, application_id: str = "shoal",
+                  connect: str | None = None) -> dict[str, int]:
+    """Every nav and channel event of a decoded recording, through the bridge, into an .rrd
+    (or to a viewer's gRPC URL with ``connect``). Returns the rows logged per entity path."""
     scn = sc.from_raw(recording.scenario) if recording.scenario else None
     stream = rr.RecordingStream(application_id, recording_id=application_id)
-    stream.save(out_path, default_blueprint=blueprint())
+    if connect:
+        stream.connect_grpc(connect, default_blueprint=blueprint())
+    else:
+        stream.save(out_path, default_blueprint=blueprint())
     bridge = Bridge(scn)
     log_to(stream, bridge.static(), None)
     ordered = sorted(((getattr(x, "t_ns", 0), i), x) for i, (_, x) in enumerate(recording.messages))
