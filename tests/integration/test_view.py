@@ -7,9 +7,11 @@ import subprocess
 import sys
 import urllib.request
 
+import pytest
 from rerun.chunk import RrdReader
 
 from fleet.launcher import free_port
+from tests.integration.browser import chromium, screenshot
 from tests.integration.fleetproc import PAPER, ROOT
 
 IDS = ("auv1", "auv2", "auv3")
@@ -65,3 +67,44 @@ def test_live_fleet_drawn_to_a_file(live, tmp_path):
         assert rows.get(f"/timeseries/path_error/{v}") == 401       # every nav of t = 0 ... 40 s
     assert rows.get("/timeseries/coordination/auv1-auv2", 0) > 400
     assert "dropped 0" in f.log("view")
+
+
+@pytest.mark.skipif(chromium() is None, reason="Debian's chromium is not installed (.ci/run installs it)")
+def test_headless_chromium_renders_the_fleet(tmp_path):
+    """A replay served in the web viewer, loaded by a real browser: paths and panels drawn."""
+    import numpy as np
+    from PIL import Image
+
+    from fleet.runner import run
+    from shoal import scenario as sc
+
+    mcap = tmp_path / "run.mcap"
+    run(sc.load(PAPER, ["clock.duration_s=100"]), mcap)
+    web, grpc = free_port(), free_port()
+    log = tmp_path / "replay.log"
+    with open(log, "w") as fh:
+        p = subprocess.Popen([sys.executable, "-m", "fleet.cli", "replay", str(mcap), "--web-port", str(web),
+                              "--grpc-port", str(grpc)], stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
+    try:
+        for _ in range(600):
+            if "open http://" in log.read_text():
+                break
+            try:
+                p.wait(timeout=0.1)
+                raise AssertionError(log.read_text())
+            except subprocess.TimeoutExpired:
+                pass
+        url = log.read_text().split("open ")[1].split(" ")[0]
+        shot = tmp_path / "viewer.png"
+        screenshot(url, str(shot))
+    finally:
+        p.send_signal(signal.SIGINT)
+        assert p.wait(timeout=20) == 0
+    img = np.asarray(Image.open(shot).convert("RGB")).astype(int)
+    h, w = img.shape[:2]
+    assert w == 1280 and h > 500
+    left = img[60:h - 60, : int(0.58 * w)]         # the 3-D view: light background, coloured paths
+    assert (left.mean(axis=2) > 200).mean() > 0.5, "the 3-D view is not drawn (still loading?)"
+    for colour in ((31, 119, 180), (255, 127, 14), (44, 160, 44)):   # auv1, auv2, auv3
+        close = (np.abs(left - np.array(colour)).sum(axis=2) < 60).sum()
+        assert close > 200, f"no path drawn in {colour}"
