@@ -29,7 +29,8 @@ def screenshot(url: str, out_png: str, settle_s: float = 25.0, size=(1280, 800))
     profile = tempfile.mkdtemp(prefix="shoal-chromium-")
     proc = subprocess.Popen(
         [chromium(), "--headless=new", "--no-sandbox", "--use-angle=swiftshader",
-         "--enable-unsafe-swiftshader", f"--window-size={size[0]},{size[1]}", f"--remote-debugging-port={port}",
+         "--enable-unsafe-swiftshader", f"--window-size={size[0]},{size[1]}",
+         f"--remote-debugging-port={port}",
          "--remote-debugging-address=127.0.0.1", f"--user-data-dir={profile}", "--no-first-run",
          "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE localhost , EXCLUDE 127.0.0.1", "about:blank"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
