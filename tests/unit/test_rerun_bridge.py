@@ -96,3 +96,30 @@ def test_replay_command(tmp_path, monkeypatch, capsys):
     assert main(["replay", str(tmp_path / "nope.mcap"), "--save", str(tmp_path / "y.rrd")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and ".rrd" in err[0] and "not found" in err[1]
+
+
+def test_every_message_type_has_a_defined_drawing():
+    """Nav and channel events are drawn; every other type is deliberately not (it has no
+    geometry or series of its own), and none of them breaks the bridge."""
+    from tests.unit.test_messages import SAMPLES
+
+    extra = [
+        m.Membership(t_ns=0, role="agent", vehicle_id="auv1", change="lost"),
+        m.Announce(t_ns=0, vehicle_id="auv1", hears=["auv2"]),
+        m.Topology(t_ns=0, hears={"auv1": ["auv2"]}),
+        m.ClockInfo(epoch_wall_ns=0, rtf=1.0),
+        m.Stats(t_ns=0, role="agent", id="auv1", counters={}, rejected={}),
+        m.ChannelSet(t_ns=0, assignments=["channel.bernoulli.p=0.1"]),
+        m.ChannelChange(t_ns=0, assignments=["channel.bernoulli.p=0.1"], applied=True),
+    ]
+    samples = SAMPLES + extra
+    assert {type(x) for x in samples} == set(m.MESSAGE_TYPES)
+    b = Bridge()
+    for msg in samples:
+        items = b.feed(msg)
+        if isinstance(msg, m.Nav | m.ChannelEvent):
+            assert items, type(msg).__name__
+        else:
+            assert items == [], type(msg).__name__
+        for _, value, _ in items:
+            assert isinstance(to_archetype(value), rr.AsComponents)
