@@ -26,6 +26,22 @@ ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "scenarios" / "paper.toml"
 
 
+def wait_for_line(proc: subprocess.Popen, log: Path, needle: str, timeout_s: float) -> str:
+    """Wait until ``needle`` appears in a process's log (the condition), while the process
+    lives; return the log. Fails if the process exits first or the time runs out."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        text = log.read_text(errors="replace")
+        if needle in text:
+            return text
+        try:
+            proc.wait(timeout=0.1)              # returns at once if the process has exited
+            raise AssertionError(f"process exited before logging {needle!r}: {text[-800:]}")
+        except subprocess.TimeoutExpired:
+            pass
+    raise AssertionError(f"no {needle!r} in the log within {timeout_s} s: {log.read_text()[-800:]}")
+
+
 class LiveFleet:
     def __init__(self, tmp: Path, *, rtf: float, sets: list[str] = (), fleet: str = "paper",
                  endpoint: str | None = None, scenario: Path = PAPER) -> None:

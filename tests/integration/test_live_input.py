@@ -17,7 +17,7 @@ from fleet.runner import run
 from shoal import messages as m
 from shoal import scenario as sc
 from shoal.frame import CoordFrame, encode_frame
-from tests.integration.fleetproc import PAPER, ROOT
+from tests.integration.fleetproc import PAPER, ROOT, wait_for_line
 from viz.mcap_io import read_recording
 
 IDS = ("auv1", "auv2", "auv3")
@@ -134,16 +134,7 @@ def test_agent_waits_for_an_unreachable_netem_and_stops_cleanly(tmp_path):
                               "-e", f"tcp/127.0.0.1:{free_port()}"], stdout=fh, stderr=subprocess.STDOUT,
                              cwd=ROOT)
     try:
-        # wait on the condition "the log says it is waiting", bounded
-        for _ in range(200):
-            if "waiting for the fleet clock" in log.read_text():
-                break
-            try:
-                p.wait(timeout=0.1)
-                raise AssertionError(f"agent exited: {log.read_text()}")
-            except subprocess.TimeoutExpired:
-                pass
-        assert "waiting for the fleet clock" in log.read_text()
+        wait_for_line(p, log, "waiting for the fleet clock", 20)
         assert p.poll() is None
     finally:
         p.send_signal(signal.SIGINT)

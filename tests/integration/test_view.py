@@ -12,7 +12,7 @@ from rerun.chunk import RrdReader
 
 from fleet.launcher import free_port
 from tests.integration.browser import chromium, screenshot
-from tests.integration.fleetproc import PAPER, ROOT
+from tests.integration.fleetproc import PAPER, ROOT, wait_for_line
 
 IDS = ("auv1", "auv2", "auv3")
 
@@ -26,15 +26,8 @@ def test_web_viewer_answers_on_loopback_and_leaves_nothing_behind(tmp_path):
         p = subprocess.Popen([sys.executable, "-m", "fleet.cli", *argv], stdout=fh, stderr=subprocess.STDOUT,
                              cwd=ROOT)
     try:
-        for _ in range(300):                      # the URL line is the readiness condition
-            if "open http://127.0.0.1:" in log.read_text():
-                break
-            try:
-                p.wait(timeout=0.1)
-                raise AssertionError(log.read_text())
-            except subprocess.TimeoutExpired:
-                pass
-        assert f"open http://127.0.0.1:{web}/?url=rerun%2Bhttp" in log.read_text()
+        text = wait_for_line(p, log, "open http://127.0.0.1:", 30)   # the URL line: ready
+        assert f"open http://127.0.0.1:{web}/?url=rerun%2Bhttp" in text
         with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=5) as r:
             page = r.read().decode()
         assert r.status == 200 and "Rerun" in page and "<html" in page
@@ -86,15 +79,7 @@ def test_headless_chromium_renders_the_fleet(tmp_path):
         p = subprocess.Popen([sys.executable, "-m", "fleet.cli", "replay", str(mcap), "--web-port", str(web),
                               "--grpc-port", str(grpc)], stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT)
     try:
-        for _ in range(600):
-            if "open http://" in log.read_text():
-                break
-            try:
-                p.wait(timeout=0.1)
-                raise AssertionError(log.read_text())
-            except subprocess.TimeoutExpired:
-                pass
-        url = log.read_text().split("open ")[1].split(" ")[0]
+        url = wait_for_line(p, log, "open http://", 60).split("open ")[1].split(" ")[0]
         shot = tmp_path / "viewer.png"
         screenshot(url, str(shot))
     finally:
