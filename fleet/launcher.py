@@ -20,6 +20,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 from fleet.common import EXIT_OK, EXIT_RUNTIME, InputError, load_scenario
@@ -49,22 +50,19 @@ class Status:
         self.gamma: dict[str, tuple[int, float, float]] = {}   # vid -> (t_ns, gamma, gamma_dot)
         self.delivered = self.dropped = 0
         self.late: dict[str, int] = {}
+        self.rejected: Counter = Counter()      # malformed input seen by the status line
         self.lock = threading.Lock()
 
     def on_nav(self, key: str, payload: bytes) -> None:
-        try:
-            nav = m.decode(payload, m.Nav)
-        except m.DecodeError:
+        nav = m.decode_counted(payload, m.Nav, self.rejected, "nav")
+        if nav is None:
             return
         with self.lock:
             self.gamma[nav.vehicle_id] = (nav.t_ns, nav.gamma, nav.gamma_dot)
             self.t_ns = max(self.t_ns, nav.t_ns)
 
     def on_event(self, key: str, payload: bytes) -> None:
-        try:
-            ev = m.decode(payload, m.EventMessage)
-        except m.DecodeError:
-            return
+        ev = m.decode_counted(payload, m.EventMessage, self.rejected, "events")
         if isinstance(ev, m.ChannelEvent):
             with self.lock:
                 if ev.fate == "delivered":
@@ -73,9 +71,8 @@ class Status:
                     self.dropped += 1
 
     def on_stats(self, key: str, payload: bytes) -> None:
-        try:
-            st = m.decode(payload, m.Stats)
-        except m.DecodeError:
+        st = m.decode_counted(payload, m.Stats, self.rejected, "stats")
+        if st is None:
             return
         with self.lock:
             self.late[st.id] = st.counters.get("late_steps", 0)
