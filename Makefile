@@ -4,12 +4,12 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint unit bench clean venv
+.PHONY: demo test lint unit bench clean venv docker-prep compose-build compose-up compose-smoke compose-test
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e '.[dev,view]'
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -33,6 +33,34 @@ bench: $(STAMP)
 	$(PY) bench/bench_channel.py
 	$(PY) bench/bench_live.py
 	$(PY) bench/bench_view.py
+
+# --- the fleet in containers (docker-compose.yml) -------------------------------------
+# Where no registry is reachable (this project's CI) the base image is built locally
+# from Debian packages; elsewhere `make compose-up SHOAL_BASE_IMAGE=python:3.11-slim`.
+COMPOSE := $(shell docker compose version >/dev/null 2>&1 && echo "docker compose" || echo docker-compose)
+SHOAL_BASE_IMAGE ?= shoal-base:bookworm
+export SHOAL_BASE_IMAGE
+
+docker-prep: $(STAMP)
+	@if [ "$(SHOAL_BASE_IMAGE)" = shoal-base:bookworm ]; then bash docker/base-image.sh; fi
+	bash docker/wheelhouse.sh $(PY)
+
+compose-build: docker-prep
+	$(COMPOSE) build
+
+# The demo in containers, recording owned by you: watch http://127.0.0.1:9090
+compose-up: docker-prep
+	mkdir -p runs
+	SHOAL_UID=$$(id -u) SHOAL_GID=$$(id -g) SHOAL_GIT_REVISION=$$(git rev-parse --short=12 HEAD) \
+	  $(COMPOSE) up --build
+
+# Build, a short paper run, analyze, assert convergence, down -v (docker/smoke.py).
+compose-smoke: docker-prep
+	$(PY) docker/smoke.py
+
+# The smoke run, then the container fault tests (tests/docker).
+compose-test: compose-smoke
+	$(PY) -m pytest -q tests/docker
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache *.egg-info

@@ -22,11 +22,14 @@ from pathlib import Path
 from fleet.common import (
     EXIT_INPUT,
     EXIT_OK,
+    EXIT_RUNTIME,
     InputError,
+    MissingExtra,
     Parser,
     add_scenario_args,
     float_arg,
     load_scenario,
+    require_rerun,
     seed_arg,
 )
 from shoal import __version__
@@ -193,6 +196,7 @@ def cmd_analyze(args) -> int:
 
 
 def cmd_replay(args) -> int:
+    require_rerun("shoal replay")
     from viz.mcap_io import read_recording
     from viz.rerun_bridge import replay_to_rrd
 
@@ -269,6 +273,9 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"shoal {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except MissingExtra as exc:
+        print(f"shoal {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_RUNTIME
     except KeyboardInterrupt:
         print(f"shoal {args.command}: interrupted", file=sys.stderr)
         return 130

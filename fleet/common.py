@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import math
 from pathlib import Path
 
@@ -13,6 +14,20 @@ EXIT_OK, EXIT_RUNTIME, EXIT_INPUT = 0, 1, 2
 
 class InputError(Exception):
     """Bad user input: reported in one line, exit code 2."""
+
+
+class MissingExtra(Exception):
+    """An optional package the command needs is not installed: reported in one line, exit 1."""
+
+
+def have_rerun() -> bool:
+    return importlib.util.find_spec("rerun") is not None
+
+
+def require_rerun(command: str) -> None:
+    if not have_rerun():
+        raise MissingExtra(f"{command} draws with Rerun, and rerun-sdk is not installed here: "
+                           "pip install 'shoal[view]' (in Docker, the view service's image has it)")
 
 
 class Parser(argparse.ArgumentParser):

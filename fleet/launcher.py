@@ -23,7 +23,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from fleet.common import EXIT_OK, EXIT_RUNTIME, InputError, load_scenario
+from fleet.common import EXIT_OK, EXIT_RUNTIME, InputError, have_rerun, load_scenario
 from shoal import messages as m
 from shoal.keys import Keys
 
@@ -114,7 +114,10 @@ def cmd_up(args) -> int:
         fh.close()
 
     # Every child before the launcher opens Zenoh: forking is only safe without threads.
-    view = not args.no_view
+    view = not args.no_view and have_rerun()
+    if not args.no_view and not view:
+        print("shoal up: no viewer: rerun-sdk is not installed (pip install 'shoal[view]'); "
+              "the run is recorded as usual", file=sys.stderr)
     waits = ["--wait-for", "recorder"] + (["--wait-for", "viewer"] if view else [])
     spawn("netem", ["netem", "-s", args.scenario, "--rtf", repr(args.rtf), "-l", endpoint, *waits, *sets])
     spawn("record", ["record", "-s", args.scenario, "-o", str(out), "-e", endpoint, *sets])

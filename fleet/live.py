@@ -17,7 +17,15 @@ import threading
 import time
 from pathlib import Path
 
-from fleet.common import EXIT_OK, InputError, add_scenario_args, float_arg, load_scenario, seed_arg
+from fleet.common import (
+    EXIT_OK,
+    InputError,
+    add_scenario_args,
+    float_arg,
+    load_scenario,
+    require_rerun,
+    seed_arg,
+)
 from shoal import scenario as sc
 from shoal.clock import s_to_ns
 from shoal.keys import Keys
@@ -85,6 +93,9 @@ def register(sub) -> None:
                    "hold them until then, which absorbs transport jitter (default 20)")
     n.add_argument("--wait-for", action="append", default=[], choices=("recorder", "viewer"),
                    help="also wait for this process before starting the clock")
+    n.add_argument("--exit-at-end", action="store_true",
+                   help="exit once the clock reaches clock.duration_s (default: run until stopped, "
+                   "for vehicles added later)")
     add_scenario_args(n)
     add_zenoh_args(n, listen=[DEFAULT_NETEM], connect=[])
     n.set_defaults(func=cmd_netem)
@@ -180,6 +191,9 @@ def register(sub) -> None:
     r.add_argument("--scenario", "-s", required=True, metavar="SCENARIO")
     r.add_argument("--out", "-o", required=True, metavar="RUN.mcap")
     r.add_argument("--flush-every-s", type=float_arg(strictly_positive=True), default=1.0, metavar="S")
+    r.add_argument("--exit-at-end", action="store_true",
+                   help="finish the file and exit once the fleet clock is past clock.duration_s "
+                   "(plus 2 s of wall time for the final stats); default: record until stopped")
     add_scenario_args(r)
     add_zenoh_args(r, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM])
     r.set_defaults(func=cmd_record)
@@ -228,7 +242,8 @@ def cmd_netem(args) -> int:
     with live_session(args) as (bus, stop):
         netem = LiveNetem(scn, bus, Keys(scn.fleet.name), rtf=args.rtf, log=log,
                           ready_timeout_s=args.ready_timeout_s, lookahead_s=args.lookahead_ms * 1e-3,
-                          wait_for=tuple(args.wait_for))
+                          wait_for=tuple(args.wait_for),
+                          end_ns=s_to_ns(scn.clock.duration_s) if args.exit_at_end else None)
         log(f"netem: fleet {scn.fleet.name}, listening on {', '.join(zenoh_settings(args).listen)}")
         try:
             netem.run(stop)
@@ -337,6 +352,7 @@ def cmd_channel(args) -> int:
 
 
 def cmd_view(args) -> int:
+    require_rerun("shoal view")
     from viz.live_view import LiveViewer, WebViewer, open_stream
 
     scn, _ = load_scenario(args)
@@ -359,13 +375,14 @@ def cmd_view(args) -> int:
     try:
         with live_session(args) as (bus, stop):
             stream = open_stream(args.save, args.viewer, web)
-            viewer = LiveViewer(bus, Keys(scn.fleet.name), stream, scn)
+            viewer = LiveViewer(bus, Keys(scn.fleet.name), stream, scn, log=log)
             log(f"view: fleet {scn.fleet.name}" + (f" -> {args.save}" if args.save else ""))
             try:
                 viewer.run(stop)
             finally:
                 viewer.close()
-            log(f"view: drew {viewer.drawn} messages, dropped {viewer.dropped} (behind)")
+            log(f"view: drew {viewer.drawn} messages, dropped {viewer.dropped} (behind), "
+                f"{viewer.rejected} rejected (malformed)")
     finally:
         if web is not None:
             web.close()
@@ -391,7 +408,8 @@ def cmd_record(args) -> int:
         writer = McapRunWriter(fh, scenario_toml=text, scenario_resolved=sc.to_builtins(scn), metadata={
             "version": __version__, "git_revision": git_revision(), "seed": scn.seed,
             "fleet": scn.fleet.name, "law": scn.coordination.law, "tool": "shoal record"})
-        rec = LiveRecorder(writer, bus, Keys(scn.fleet.name), flush_every_s=args.flush_every_s, log=log)
+        rec = LiveRecorder(writer, bus, Keys(scn.fleet.name), flush_every_s=args.flush_every_s, log=log,
+                           end_ns=s_to_ns(scn.clock.duration_s) if args.exit_at_end else None)
         log(f"record: fleet {scn.fleet.name} -> {out}")
         try:
             rec.run(stop)

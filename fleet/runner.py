@@ -13,6 +13,7 @@ Everything is deterministic: the same scenario and seed give the same MCAP bytes
 
 from __future__ import annotations
 
+import os
 import subprocess
 import time
 from collections.abc import Callable
@@ -75,14 +76,17 @@ def _fleet_speed(nodes, gamma_at_tail: dict[str, float], span_ns: int) -> float:
 
 
 def git_revision() -> str:
+    """The source's git revision; in an image (no .git), the one it was built from."""
     try:
         out = subprocess.run(
             ["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True,
             cwd=Path(__file__).resolve().parent, timeout=5, check=False,
         )
-        return out.stdout.strip() or "unknown"
+        if out.stdout.strip():
+            return out.stdout.strip()
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
+        pass
+    return os.environ.get("SHOAL_GIT_REVISION") or "unknown"
 
 
 def run(

@@ -35,8 +35,11 @@ MAX_SLEEP_S = 0.05
 class LiveNetem:
     def __init__(self, scn: sc.Scenario, bus, keys: Keys, *, rtf: float, log: Log = print,
                  ready_timeout_s: float = 30.0, start_delay_s: float = 0.5,
-                 lookahead_s: float = 0.02, wait_for: tuple[str, ...] = ()) -> None:
+                 lookahead_s: float = 0.02, wait_for: tuple[str, ...] = (),
+                 end_ns: int | None = None) -> None:
         self.scn, self.bus, self.keys, self.log = scn, bus, keys, log
+        self.end_ns = end_ns            # stop by itself at this simulation time (None: on stop only)
+        self.ended = False
         self.rtf, self.ready_timeout_s, self.start_delay_s = rtf, ready_timeout_s, start_delay_s
         self.lookahead_s = lookahead_s
         self.wait_for_roles = set(wait_for)      # e.g. {"recorder"}: wait for it too
@@ -115,6 +118,10 @@ class LiveNetem:
         ahead_ns = int(self.lookahead_s * 1e9 * clock.rtf)
         while not stop.is_set():
             now = clock.now_ns()
+            if self.end_ns is not None and now >= self.end_ns:
+                self.ended = True
+                self.log(f"netem: the run ended at t = {self.end_ns * 1e-9:g} s")
+                break
             if now >= 0:
                 node.tick(now, now + ahead_ns)
                 for change in node.changes:

@@ -34,12 +34,14 @@ RING = 50_000
 
 class LiveViewer:
     def __init__(self, bus, keys: Keys, stream: rr.RecordingStream, scn: sc.Scenario | None,
-                 ring: int = RING) -> None:
-        self.keys, self.stream = keys, stream
+                 ring: int = RING, log=None) -> None:
+        self.keys, self.stream, self.log = keys, stream, log
         self.bridge = Bridge(scn)
         self.ring: deque = deque(maxlen=ring)
         self.dropped = 0
         self.drawn = 0
+        self.rejected = 0            # payloads that did not decode: counted (the recorder keeps them)
+        self.first_nav_wall_ns: dict[str, int] = {}      # vehicle -> wall time its first nav was drawn
         self.wake = threading.Event()
         self._sub = bus.subscribe(keys.everything, self._on_msg)
         self._token = bus.declare_token(keys.alive("viewer", "viewer"))
@@ -61,7 +63,12 @@ class LiveViewer:
             try:
                 msg = m.decode(self.ring.popleft())
             except (m.DecodeError, IndexError):
+                self.rejected += 1
                 continue
+            if isinstance(msg, m.Nav) and msg.vehicle_id not in self.first_nav_wall_ns:
+                self.first_nav_wall_ns[msg.vehicle_id] = time.time_ns()
+                if self.log:
+                    self.log(f"view: drawing {msg.vehicle_id} (first nav at t = {msg.t_ns * 1e-9:.1f} s)")
             items = self.bridge.feed(msg)
             if items:
                 batch.append((msg.t_ns, items))

@@ -1,0 +1,144 @@
+# The live fleet in containers: `docker compose up`, then open http://127.0.0.1:9090
+#
+#   netem   the acoustic medium and the fleet clock; Zenoh hub on tcp/netem:7447
+#   record  every message into ./runs/${SHOAL_RUN:-paper}.mcap (finished at the end)
+#   view    the Rerun web viewer, published on the host's loopback (9090, data 9876)
+#   auv1-3  the paper's three vehicles, one container each
+#   agent   (profile "extra") add a vehicle at run time:
+#             docker compose run --rm agent --id auv4 --path helix --path-offset 0,0,5 \
+#               --start 5,-25,10 --gamma0 60 --hears auv3 --heard-by auv3
+#
+# Every process listens on its container's interface and connects to netem; Zenoh's
+# multicast scouting is off (shoal's default), so peers meet through netem's gossip.
+# Settings (environment or an .env file beside this one):
+#   SHOAL_SCENARIO  file under ./scenarios (default paper.toml; mounted, so edits need no build)
+#   SHOAL_RTF       real-time factor (default 5: the paper's 1000 s in 3 min 20 s)
+#   SHOAL_OPTS      extra options for every process, e.g. "--set clock.duration_s=300"
+#   SHOAL_RUN       recording name (default paper)
+#   SHOAL_WEB_PORT, SHOAL_GRPC_PORT   viewer ports (default 9090, 9876)
+#   SHOAL_UID, SHOAL_GID   owner of the recording (default 1000; `make compose-up` uses yours)
+#   SHOAL_BASE_IMAGE  base of the images (default python:3.11-slim; without a registry,
+#                     docker/base-image.sh builds shoal-base:bookworm)
+
+x-build: &build
+  context: .
+  target: core
+  args:
+    BASE_IMAGE: ${SHOAL_BASE_IMAGE:-python:3.11-slim}
+
+x-shoal: &shoal
+  build: *build
+  image: shoal:core
+  pull_policy: build
+  init: true
+  networks: [fleet]
+  volumes:
+    - ./scenarios:/app/scenarios:ro
+  environment:
+    SHOAL_GIT_REVISION: ${SHOAL_GIT_REVISION:-unknown}
+  stop_grace_period: 15s
+
+x-vehicle: &vehicle
+  <<: *shoal
+  depends_on:
+    netem:
+      condition: service_healthy
+  restart: "no"
+
+services:
+  netem:
+    <<: *shoal
+    command: >-
+      netem -s scenarios/${SHOAL_SCENARIO:-paper.toml} --rtf ${SHOAL_RTF:-5} ${SHOAL_OPTS:-}
+      -l tcp/0.0.0.0:7447 --wait-for recorder --wait-for viewer --ready-timeout-s 120 --exit-at-end
+    healthcheck:
+      # netem's Zenoh listener accepts TCP: the others can connect
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()"]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+
+  record:
+    <<: *shoal
+    user: "${SHOAL_UID:-1000}:${SHOAL_GID:-1000}"
+    command: >-
+      record -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-}
+      -o /runs/${SHOAL_RUN:-paper}.mcap -e tcp/netem:7447 -l tcp/0.0.0.0:7447 --exit-at-end
+    volumes:
+      - ./scenarios:/app/scenarios:ro
+      - ./runs:/runs
+    environment:
+      SHOAL_GIT_REVISION: ${SHOAL_GIT_REVISION:-unknown}
+      SHOAL_OUT: /runs/${SHOAL_RUN:-paper}.mcap
+    healthcheck:
+      # the recording has its header: the recorder is up and writing
+      test: ["CMD-SHELL", "test -s \"$$SHOAL_OUT\""]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+    depends_on:
+      netem:
+        condition: service_healthy
+    stop_grace_period: 30s    # SIGTERM finishes the file (summary and indexes)
+    cpu_shares: 512           # behind the vehicles and netem when CPU is short: it only buffers
+
+  view:
+    <<: *shoal
+    build:
+      <<: *build
+      target: viewer
+    image: shoal:viewer
+    # drawing is the heaviest role (~1 core at rtf 20) and the least urgent: when CPU is
+    # short the kernel serves the vehicles and netem first, the viewer drops telemetry
+    cpu_shares: 128
+    command: >-
+      view -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --bind 0.0.0.0
+      --web-port ${SHOAL_WEB_PORT:-9090} --grpc-port ${SHOAL_GRPC_PORT:-9876}
+      -e tcp/netem:7447 -l tcp/0.0.0.0:7447
+    ports:
+      # published on the host's loopback only; the page tells the browser to fetch the
+      # data from 127.0.0.1:<grpc port>, so both numbers are the same inside and out
+      - "127.0.0.1:${SHOAL_WEB_PORT:-9090}:${SHOAL_WEB_PORT:-9090}"
+      - "127.0.0.1:${SHOAL_GRPC_PORT:-9876}:${SHOAL_GRPC_PORT:-9876}"
+    environment:
+      SHOAL_GIT_REVISION: ${SHOAL_GIT_REVISION:-unknown}
+      SHOAL_WEB_PORT: ${SHOAL_WEB_PORT:-9090}
+    healthcheck:
+      test: ["CMD-SHELL", "python -c \"import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:' + os.environ['SHOAL_WEB_PORT'] + '/', timeout=2)\""]
+      interval: 2s
+      timeout: 3s
+      retries: 30
+    depends_on:
+      netem:
+        condition: service_healthy
+
+  auv1:
+    <<: *vehicle
+    command: >-
+      agent -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --id auv1
+      -e tcp/netem:7447 -l tcp/0.0.0.0:7447
+
+  auv2:
+    <<: *vehicle
+    command: >-
+      agent -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --id auv2
+      -e tcp/netem:7447 -l tcp/0.0.0.0:7447
+
+  auv3:
+    <<: *vehicle
+    command: >-
+      agent -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --id auv3
+      -e tcp/netem:7447 -l tcp/0.0.0.0:7447
+
+  # `docker compose run --rm agent --id ID ...`: the arguments follow `shoal agent`
+  # (see `docker compose run --rm agent --help`).
+  agent:
+    <<: *vehicle
+    profiles: [extra]
+    entrypoint: >-
+      shoal agent -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-}
+      -e tcp/netem:7447 -l tcp/0.0.0.0:7447
+    command: []
+
+networks:
+  fleet: {}
