@@ -142,3 +142,25 @@ def test_two_fleets_on_one_network_do_not_mix(live, tmp_path):
         assert topics and all(t.startswith(f"shoal/{fleet}/") for t in topics), topics
         navs = [n for _, n in rec.of_type(m.Nav)]
         assert len(navs) == 3 * 401                     # 40 s at 10 Hz, t = 0 ... 40 s
+
+
+def test_netem_and_recorder_exit_by_themselves_at_the_end(live, tmp_path):
+    """--exit-at-end (what the compose fleet uses): every process ends on its own, the file
+    is finished and holds the whole run, the agents' final stats included."""
+    out = tmp_path / "end.mcap"
+    f = live(rtf=50.0, sets=["clock.duration_s=60"])
+    f.start_netem("--wait-for", "recorder", "--exit-at-end")
+    f.spawn("record", ["record", "-s", str(PAPER), "-o", str(out), "-e", f.endpoint, *f.sets,
+                       "--exit-at-end"])
+    for v in IDS:
+        f.start_agent(v)
+    for name in ("netem", "record", *IDS):
+        assert f.procs[name].wait(timeout=60) == 0, f.log(name)
+    assert "netem: the run ended at t = 60 s" in f.log("netem")
+    assert "record: the run ended at t = 60 s" in f.log("record")
+    rec = read_recording(out)
+    assert not rec.truncated
+    finals = {st.id for _, st in rec.of_type(m.Stats) if st.final}
+    assert {"netem", *IDS} <= finals
+    for v in IDS:
+        assert sum(1 for _, n in rec.of_type(m.Nav) if n.vehicle_id == v) == 601

@@ -59,7 +59,10 @@ def test_live_fleet_drawn_to_a_file(live, tmp_path):
         assert rows.get(f"/world/paths/{v}") == 1
         assert rows.get(f"/timeseries/path_error/{v}") == 401       # every nav of t = 0 ... 40 s
     assert rows.get("/timeseries/coordination/auv1-auv2", 0) > 400
-    assert "dropped 0" in f.log("view")
+    log = f.log("view")
+    assert "dropped 0 (behind), 0 rejected" in log
+    for v in IDS:                                   # the log says when each vehicle appears
+        assert f"view: drawing {v} (first nav at t = 0.0 s)" in log
 
 
 @pytest.mark.skipif(chromium() is None, reason="Debian's chromium is not installed (.ci/run installs it)")

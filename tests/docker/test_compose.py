@@ -1,0 +1,132 @@
+"""The compose fleet: a vehicle added at run time, a network fault, `down` mid-run.
+
+Each test is its own compose project (network, containers, recording), driven like a
+user would: `up -d`, `run --rm agent ...`, `docker network disconnect/connect`, `down`.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import time
+
+import pytest
+from composectl import Compose, wait_for
+from mcap.reader import make_reader
+
+from shoal import messages as m
+from viz.mcap_io import read_recording
+
+IDS = ("auv1", "auv2", "auv3")
+# the issue's one-liner, after `docker compose run --rm agent`
+AUV4 = ("--id", "auv4", "--path", "helix", "--path-offset", "0,0,5", "--start", "5,-25,10",
+        "--gamma0", "60", "--hears", "auv3", "--heard-by", "auv3")
+
+
+_projects = itertools.count()
+
+
+@pytest.fixture
+def fleet():
+    made: list[Compose] = []
+
+    def make(**kw) -> Compose:
+        c = Compose(f"shoal-test-{os.getpid()}-{next(_projects)}", **kw)
+        c.recording.unlink(missing_ok=True)
+        made.append(c)
+        return c
+
+    yield make
+    for c in made:
+        print(c.logs()[-6000:])            # shown by pytest when the test failed
+        c.down()
+
+
+def sim_time_s(c: Compose) -> float | None:
+    """The latest nav time in the recording as it is being written (flushed every second)."""
+    try:
+        rec = read_recording(c.recording)
+    except (OSError, ValueError):
+        return None
+    times = [n.t_ns for _, n in rec.of_type(m.Nav)]
+    return max(times) * 1e-9 if times else None
+
+
+def membership(rec, vid: str) -> list[tuple[float, str]]:
+    return [(e.t_ns * 1e-9, e.change) for _, e in rec.of_type(m.Membership) if e.vehicle_id == vid]
+
+
+def test_added_vehicle_joins_and_a_disconnected_vehicle_rejoins(fleet):
+    rtf, duration = 10.0, 700.0
+    c = fleet(rtf=rtf, opts=f"--set clock.duration_s={duration:g}")
+    c("up", "-d")
+    wait_for(lambda: (sim_time_s(c) or 0) >= 10, 120, "the fleet to run")
+
+    # the documented one-liner, detached here so the test can go on
+    c("run", "-d", "--rm", "agent", *AUV4)
+    wait_for(lambda: "view: drawing auv4" in c.logs("view"), 60, "auv4 in the viewer")
+
+    # cut auv1 off the fleet's network for 30 s of wall time
+    wait_for(lambda: (sim_time_s(c) or 0) >= 150, 60, "t = 150 s")
+    auv1 = c.container("auv1")
+    subprocess.run(["docker", "network", "disconnect", c.network, auv1], check=True, timeout=60)
+    cut_at = time.monotonic()
+    t_cut = sim_time_s(c)
+    lost = lambda: any(ch == "lost" for _, ch in membership(read_recording(c.recording), "auv1"))  # noqa: E731
+    wait_for(lost, 25, "netem to record auv1 lost")
+    time.sleep(max(0.0, 30.0 - (time.monotonic() - cut_at)))       # the fault lasts 30 s
+    subprocess.run(["docker", "network", "connect", c.network, auv1], check=True, timeout=60)
+    t_back = sim_time_s(c)
+
+    assert c.wait_exit("record", timeout_s=(duration - t_back) / rtf + 120) == 0
+    for s in ("netem", *IDS):
+        assert c.wait_exit(s, timeout_s=60) == 0, s
+    rec = read_recording(c.recording)
+    assert not rec.truncated
+
+    # netem recorded auv1 lost during the cut, then joined again after it
+    events = membership(rec, "auv1")
+    lost_t = [t for t, ch in events if ch == "lost"]
+    joined_t = [t for t, ch in events if ch == "joined"]
+    assert lost_t and t_cut - 1 <= lost_t[0] <= t_cut + 5 * rtf, (t_cut, events)
+    assert any(t > lost_t[0] for t in joined_t), events
+
+    nav: dict[str, list[m.Nav]] = {}
+    for _, n in rec.of_type(m.Nav):
+        nav.setdefault(n.vehicle_id, []).append(n)
+    # the others carried on: every nav of auv2 and auv3, 10 Hz from 0 to the end
+    for v in ("auv2", "auv3"):
+        assert len(nav[v]) == int(duration * 10) + 1, v
+    # auv1 went silent during the cut and is heard again after it (the times read from the
+    # file while it is written trail the fleet by about a second of wall time)
+    t1 = [n.t_ns * 1e-9 for n in nav["auv1"]]
+    assert not [t for t in t1 if t_cut + 2.5 * rtf < t < t_back]
+    assert max(t1) == duration and len([t for t in t1 if t > t_back]) > 0.9 * 10 * (duration - t_back)
+    # ... and converges again: final coordination errors against its neighbour, and auv4's
+    last = {v: ns[-1] for v, ns in nav.items()}
+    assert set(last) == {"auv1", "auv2", "auv3", "auv4"}
+    assert all(n.t_ns == last["auv1"].t_ns for n in last.values())
+    assert abs(last["auv1"].gamma - last["auv2"].gamma) < 0.1
+    assert abs(last["auv2"].gamma - last["auv3"].gamma) < 0.1
+    assert abs(last["auv4"].gamma - last["auv3"].gamma) < 0.1      # the added vehicle, with its neighbour
+    # auv4 was routed by netem: frames between auv3 and auv4 have fates
+    links = {(e.src, e.dst) for _, e in rec.of_type(m.ChannelEvent)}
+    assert {("auv3", "auv4"), ("auv4", "auv3")} <= links
+
+
+def test_down_mid_run_loses_no_recorded_data(fleet):
+    c = fleet(rtf=5.0)
+    c("up", "-d")
+    wait_for(lambda: (sim_time_s(c) or 0) >= 30, 120, "t = 30 s")
+    t_down = sim_time_s(c)
+    c("down", timeout_s=180)                     # SIGTERM, 30 s grace for the recorder
+    with open(c.recording, "rb") as fh:          # a finished file: summary, statistics, indexes
+        summary = make_reader(fh).get_summary()
+    rec = read_recording(c.recording)
+    assert summary is not None and not rec.truncated
+    assert summary.statistics.message_count == len(rec.messages)
+    for v in IDS:
+        times = sorted(n.t_ns for _, n in rec.of_type(m.Nav) if n.vehicle_id == v)
+        assert times[0] == 0 and times[-1] * 1e-9 >= t_down
+        assert len(times) == times[-1] // 100_000_000 + 1, v          # none missing up to the last

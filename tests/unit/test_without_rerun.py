@@ -1,0 +1,49 @@
+"""The core image has no rerun-sdk: everything but drawing works without it, and the
+drawing commands say what to install."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from tests.conftest import PAPER
+
+# rerun made unimportable (as in the core image), then the CLI
+PRELUDE = (
+    "import sys, importlib.abc\n"
+    "class Block(importlib.abc.MetaPathFinder):\n"
+    "    def find_spec(self, name, path, target=None):\n"
+    "        if name == 'rerun' or name.startswith('rerun.') or name.startswith('rerun_'):\n"
+    "            raise ImportError('blocked: ' + name)\n"
+    "sys.meta_path.insert(0, Block())\n"
+    "import importlib.util\n"
+    "_find = importlib.util.find_spec\n"
+    "importlib.util.find_spec = lambda n, *a: None if n.split('.')[0] == 'rerun' else _find(n, *a)\n"
+    "from fleet.cli import main\n"
+    "sys.exit(main(sys.argv[1:]))\n"
+)
+
+
+def shoal_without_rerun(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", PRELUDE, *argv], capture_output=True, text=True,
+                          timeout=120, check=False)
+
+
+def test_sim_and_analyze_need_no_rerun(tmp_path):
+    out = tmp_path / "run.mcap"
+    r = shoal_without_rerun("sim", str(PAPER), "--set", "clock.duration_s=20", "--out", str(out), "--quiet")
+    assert r.returncode == 0, r.stderr
+    r = shoal_without_rerun("analyze", str(out), "--quiet", "--plots", str(tmp_path / "plots"))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "plots").is_dir()
+
+
+def test_drawing_commands_say_what_to_install(tmp_path):
+    out = tmp_path / "run.mcap"
+    assert shoal_without_rerun("sim", str(PAPER), "--set", "clock.duration_s=5", "--out", str(out),
+                               "--quiet").returncode == 0
+    for argv in (("replay", str(out), "--save", str(tmp_path / "r.rrd")), ("view", "-s", str(PAPER))):
+        r = shoal_without_rerun(*argv)
+        assert r.returncode == 1, (argv, r.stderr)
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and "rerun-sdk is not installed" in lines[0] and "shoal[view]" in lines[0]
