@@ -60,7 +60,7 @@ compose-smoke: docker-prep
 
 # The smoke run, then the container fault tests (tests/docker).
 compose-test: compose-smoke
-	$(PY) -m pytest -q tests/docker
+	SHOAL_COMPOSE_TESTS=1 $(PY) -m pytest -q tests/docker
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .ruff_cache *.egg-info

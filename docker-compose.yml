@@ -52,8 +52,8 @@ services:
       netem -s scenarios/${SHOAL_SCENARIO:-paper.toml} --rtf ${SHOAL_RTF:-5} ${SHOAL_OPTS:-}
       -l tcp/0.0.0.0:7447 --wait-for recorder --wait-for viewer --ready-timeout-s 120 --exit-at-end
     healthcheck:
-      # netem's Zenoh listener accepts TCP: the others can connect
-      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 2).close()"]
+      # netem's Zenoh listener accepts TCP: the others can connect (bash, not python: cheap)
+      test: ["CMD", "bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/7447"]
       interval: 2s
       timeout: 3s
       retries: 30
@@ -73,7 +73,7 @@ services:
     healthcheck:
       # the recording has its header: the recorder is up and writing
       test: ["CMD-SHELL", "test -s \"$$SHOAL_OUT\""]
-      interval: 2s
+      interval: 5s
       timeout: 3s
       retries: 30
     depends_on:
@@ -104,8 +104,9 @@ services:
       SHOAL_GIT_REVISION: ${SHOAL_GIT_REVISION:-unknown}
       SHOAL_WEB_PORT: ${SHOAL_WEB_PORT:-9090}
     healthcheck:
-      test: ["CMD-SHELL", "python -c \"import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:' + os.environ['SHOAL_WEB_PORT'] + '/', timeout=2)\""]
-      interval: 2s
+      # the web viewer answers HTTP 200
+      test: ["CMD", "bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/$$SHOAL_WEB_PORT && printf 'GET / HTTP/1.0\\r\\n\\r\\n' >&3 && read -r status <&3 && [[ $$status == *' 200 '* ]]"]
+      interval: 10s
       timeout: 3s
       retries: 30
     depends_on:

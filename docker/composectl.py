@@ -78,6 +78,7 @@ class Compose:
             "SHOAL_UID": str(os.getuid()), "SHOAL_GID": str(os.getgid()),
             "SHOAL_BASE_IMAGE": base_image or os.environ.get("SHOAL_BASE_IMAGE", LOCAL_BASE),
         }
+        self._ids: dict[str, str] = {}
         (root / "runs").mkdir(exist_ok=True)
 
     @property
@@ -102,9 +103,12 @@ class Compose:
         return out[0] if out else None
 
     def state(self, service: str) -> dict:
-        cid = self.container(service)
+        """The container's state (``docker inspect``; the id is looked up once: a compose
+        CLI call costs ~0.5 s of CPU, which a poll loop would take from the fleet)."""
+        cid = self._ids.get(service) or self.container(service)
         if cid is None:
             return {}
+        self._ids[service] = cid
         out = subprocess.run(["docker", "inspect", "-f", "{{json .State}}", cid], capture_output=True,
                              text=True, check=False).stdout
         return json.loads(out) if out.strip() else {}

@@ -19,6 +19,7 @@ import json
 import os
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -91,13 +92,16 @@ def main() -> int:
         if b"rerun" not in page.lower():
             failures.append("the viewer page does not look like Rerun's")
         services = ["netem", "record", "view", "auv1", "auv2", "auv3"]
-        cids = {c.container(s): s for s in services}
-        st = docker_stats([x for x in cids if x])        # one sample, while the run goes on
-        cpu, mem = sum(v[0] for v in st.values()), sum(v[1] for v in st.values())
-        say(f"running fleet: {cpu:.0f} % of a core, {mem:.0f} MiB in all; " + ", ".join(
-            f"{_service(n, services)} {v[0]:.0f} % / {v[1]:.0f} MiB" for n, v in sorted(st.items())))
+        cids = [x for x in (c.container(s) for s in services) if x]
+        samples: list[dict[str, tuple[float, float]]] = []
+        done = threading.Event()
+        sampler = threading.Thread(target=_sample, args=(cids, samples, done), daemon=True)
+        sampler.start()
         code = c.wait_exit("record", timeout_s=args.duration_s / args.rtf + 180)
+        done.set()
+        sampler.join(timeout=90)
         say(f"recorder exited by itself with code {code}")
+        _report_stats(samples, services)
         if code != 0:
             failures.append(f"recorder exit code {code}")
         for s in ("netem", "auv1", "auv2", "auv3"):
@@ -143,6 +147,26 @@ def main() -> int:
         return 1
     say(f"passed ({time.monotonic() - t0:.0f} s in all); recording {c.recording.relative_to(ROOT)}")
     return 0
+
+
+def _sample(cids: list[str], samples: list, done: threading.Event) -> None:
+    """`docker stats` samples (each takes ~2 s) until the run is over."""
+    while not done.is_set():
+        st = docker_stats(cids)
+        if len(st) == len(cids):            # every container still running
+            samples.append(st)
+
+
+def _report_stats(samples: list[dict[str, tuple[float, float]]], services: list[str]) -> None:
+    if not samples:
+        say("no CPU/memory sample: the run was shorter than one `docker stats` call")
+        return
+    names = sorted(samples[0])
+    cpu = {n: sum(s[n][0] for s in samples) / len(samples) for n in names}
+    mem = {n: max(s[n][1] for s in samples) for n in names}
+    say(f"running fleet ({len(samples)} samples): mean {sum(cpu.values()):.0f} % of a core, peak "
+        f"{sum(mem.values()):.0f} MiB in all; " + ", ".join(
+            f"{_service(n, services)} {cpu[n]:.0f} % / {mem[n]:.0f} MiB" for n in names))
 
 
 def _service(container_name: str, services: list[str]) -> str:

@@ -30,6 +30,7 @@ from shoal.keys import Keys
 from viz.rerun_bridge import Bridge, blueprint, log_batch, log_to
 
 RING = 50_000
+DRAW_PERIOD_S = 0.1          # at most ten drawing batches per second of wall time
 
 
 class LiveViewer:
@@ -78,10 +79,15 @@ class LiveViewer:
         return len(batch)
 
     def run(self, stop: threading.Event) -> None:
+        """Draw in batches, at most every ``DRAW_PERIOD_S`` of wall time: one Rerun call
+        per message costs far more than one per batch (the compose demo at rtf 5: the
+        viewer took 69 % of a core drawing message by message, 20 % in batches)."""
         while not stop.is_set():
-            self.wake.wait(0.1)
+            self.wake.wait(DRAW_PERIOD_S)
             self.wake.clear()
+            started = time.monotonic()
             self.drain()
+            stop.wait(max(0.0, DRAW_PERIOD_S - (time.monotonic() - started)))
         self.drain()
 
     def close(self) -> None:
