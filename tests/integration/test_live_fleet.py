@@ -60,8 +60,9 @@ def test_kill_9_a_vehicle_then_it_rejoins(live, tmp_path):
                "auv1 and auv2 to carry on")
     assert f.procs["auv1"].poll() is None and f.procs["auv2"].poll() is None
     f.start_agent("auv3", "--duration-s", "600")
-    f.wait_for(lambda: sum(1 for _, ev in f.membership if ev.vehicle_id == "auv3"
-                           and ev.change == "joined") >= 2, 10, "auv3 to rejoin")
+    # (joined after the kill: the watcher may have subscribed after netem's first joins)
+    f.wait_for(lambda: any(ev.vehicle_id == "auv3" and ev.change == "joined" and t > killed
+                           for t, ev in f.membership), 10, "auv3 to rejoin")
     f.wait_for(lambda: f.t_s("auv3") > t_kill + 40, 10, "auv3 to step again")
     gap = f.coordination_error(IDS)
     assert gap > 5.0                                    # it restarted from its initial state
