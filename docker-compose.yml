@@ -7,6 +7,8 @@
 #   agent   (profile "extra") add a vehicle at run time:
 #             docker compose run --rm agent --id auv4 --path helix --path-offset 0,0,5 \
 #               --start 5,-25,10 --gamma0 60 --hears auv3 --heard-by auv3
+#   analyze (profile "tools") the metrics of a recording, without Python on the host:
+#             docker compose run --rm analyze /runs/paper.mcap [--plots /runs/paper-plots]
 #
 # Every process listens on its container's interface and connects to netem; Zenoh's
 # multicast scouting is off (shoal's default), so peers meet through netem's gossip.
@@ -140,6 +142,17 @@ services:
       shoal agent -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-}
       -e tcp/netem:7447 -l tcp/0.0.0.0:7447
     command: []
+
+  # `docker compose run --rm analyze /runs/RUN.mcap ...`: `shoal analyze` on ./runs
+  analyze:
+    <<: *shoal
+    profiles: [tools]
+    user: "${SHOAL_UID:-1000}:${SHOAL_GID:-1000}"
+    entrypoint: ["shoal", "analyze"]
+    command: ["/runs/${SHOAL_RUN:-paper}.mcap"]
+    volumes:
+      - ./runs:/runs
+    networks: []
 
 networks:
   fleet: {}

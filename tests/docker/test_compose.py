@@ -110,6 +110,9 @@ def test_added_vehicle_joins_and_a_disconnected_vehicle_rejoins(fleet):
     assert abs(last["auv1"].gamma - last["auv2"].gamma) < 0.1
     assert abs(last["auv2"].gamma - last["auv3"].gamma) < 0.1
     assert abs(last["auv4"].gamma - last["auv3"].gamma) < 0.1      # the added vehicle, with its neighbour
+    print(f"figures: cut at t = {t_cut:.1f} s, back at {t_back:.1f} s; netem: auv1 {events}; final "
+          f"|g1-g2| {abs(last['auv1'].gamma - last['auv2'].gamma):.4f}, |g4-g3| "
+          f"{abs(last['auv4'].gamma - last['auv3'].gamma):.4f}")
     # auv4 was routed by netem: frames between auv3 and auv4 have fates
     links = {(e.src, e.dst) for _, e in rec.of_type(m.ChannelEvent)}
     assert {("auv3", "auv4"), ("auv4", "auv3")} <= links
