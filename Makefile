@@ -63,4 +63,5 @@ compose-test: compose-smoke
 	SHOAL_COMPOSE_TESTS=1 $(PY) -m pytest -q tests/docker
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache .ruff_cache *.egg-info
+	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info
+	find runs -mindepth 1 ! -name .gitkeep -delete

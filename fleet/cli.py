@@ -27,6 +27,7 @@ from fleet.common import (
     MissingExtra,
     Parser,
     add_scenario_args,
+    cannot_write,
     float_arg,
     load_scenario,
     require_rerun,
@@ -123,7 +124,7 @@ def cmd_sim(args) -> int:
             out.parent.mkdir(parents=True, exist_ok=True)
             out.touch()
         except OSError as exc:
-            raise InputError(f"cannot write {str(out)!r}: {exc.strerror}") from None
+            raise cannot_write(out, exc) from None
     progress = None if args.quiet else ProgressBar(f"sim {scn.fleet.name}")
     res = run(scn, out, scenario_toml=text, progress=progress)
     summary = {

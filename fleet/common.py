@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import math
+import os
 from pathlib import Path
 
 from shoal import scenario as sc
@@ -14,6 +15,16 @@ EXIT_OK, EXIT_RUNTIME, EXIT_INPUT = 0, 1, 2
 
 class InputError(Exception):
     """Bad user input: reported in one line, exit code 2."""
+
+
+def cannot_write(path, exc: OSError) -> InputError:
+    """The error for an output that cannot be written; for a permission error, says who
+    this process is (in a container the recorder runs as SHOAL_UID, default 1000)."""
+    who = ""
+    if isinstance(exc, PermissionError):
+        who = (f" (this process runs as uid {os.getuid()}, gid {os.getgid()}: make the folder "
+               "writable for it)")
+    return InputError(f"cannot write {str(path)!r}: {exc.strerror}{who}")
 
 
 class MissingExtra(Exception):

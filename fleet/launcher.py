@@ -23,7 +23,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from fleet.common import EXIT_OK, EXIT_RUNTIME, InputError, have_rerun, load_scenario
+from fleet.common import EXIT_OK, EXIT_RUNTIME, cannot_write, have_rerun, load_scenario
 from shoal import messages as m
 from shoal.keys import Keys
 
@@ -95,7 +95,7 @@ def cmd_up(args) -> int:
     try:
         logs.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise InputError(f"cannot write {str(logs)!r}: {exc.strerror}") from None
+        raise cannot_write(logs, exc) from None
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     sets = [a for o in args.overrides for a in ("--set", o)]
     if args.duration_s is not None:

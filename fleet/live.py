@@ -21,6 +21,7 @@ from fleet.common import (
     EXIT_OK,
     InputError,
     add_scenario_args,
+    cannot_write,
     float_arg,
     load_scenario,
     require_rerun,
@@ -403,7 +404,7 @@ def cmd_record(args) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         fh = open(out, "wb")  # noqa: SIM115 - closed by the writer
     except OSError as exc:
-        raise InputError(f"cannot write {str(out)!r}: {exc.strerror}") from None
+        raise cannot_write(out, exc) from None
     with live_session(args) as (bus, stop):
         writer = McapRunWriter(fh, scenario_toml=text, scenario_resolved=sc.to_builtins(scn), metadata={
             "version": __version__, "git_revision": git_revision(), "seed": scn.seed,
