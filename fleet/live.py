@@ -300,7 +300,9 @@ def cmd_agent(args) -> int:
             res = agent.run(stop)
         finally:
             agent.close()
-        log(f"{cfg.id}: {res.stopped_by or 'stopped'} after {res.steps} steps, {res.late_steps} late "
+        why = {"duration": "reached the end of the run", "signal": "stopped by a signal"}.get(
+            res.stopped_by, "stopped")
+        log(f"{cfg.id}: {why} after {res.steps} steps, {res.late_steps} late "
             f"(worst lag {res.max_lag_s * 1e3:.1f} ms)")
     return EXIT_OK
 
