@@ -6,6 +6,8 @@ their channel events) through the live viewer's own path (ring buffer -> decode 
 bridge -> Rerun, batches of 0.1 s worth) into a Rerun stream saving to a temporary
 file, and reports the messages/s sustained against that 2 000 msg/s requirement; the
 baseline measured in the same run is the bare msgpack decode of the same messages.
+Then the same path drawing message by message (what the viewer did when messages
+trickled in one at a time, as at low rtf), against batches, on the first 20 s.
 
 Usage: python bench/bench_view.py [--seconds S]
 """
@@ -95,12 +97,34 @@ def main() -> None:
             viewer.drain()
         stream.flush()
         view_s = time.perf_counter() - t0
+        # message by message against batches, on the same first 20 s of traffic
+        first = [(k, pl) for s in sorted(by_second)[:20] for k, pl in by_second[s]]
+        timings = {}
+        for mode in ("one", "batch"):
+            stream2 = rr.RecordingStream("shoal-bench", recording_id=f"bench-{mode}")
+            stream2.save(str(Path(tmp) / f"{mode}.rrd"))
+            v2 = LiveViewer(_NoBus(), Keys("paper"), stream2, scenario())
+            t1 = time.perf_counter()
+            if mode == "one":
+                for key, payload in first:
+                    v2._on_msg(key, payload)
+                    v2.drain()
+            else:
+                for second in sorted(by_second)[:20]:
+                    for key, payload in by_second[second]:
+                        v2._on_msg(key, payload)
+                    v2.drain()
+            stream2.flush()
+            timings[mode] = time.perf_counter() - t1
     rate = len(msgs) / view_s
     print(f"== Rerun bridge, {N} vehicles, {args.seconds:g} s of traffic ({len(msgs)} messages) ==")
     print(f"  msgpack decode alone (baseline)   {len(msgs) / decode_s:10.0f} msg/s")
     print(f"  ring -> decode -> bridge -> Rerun {rate:10.0f} msg/s  = {rate / 2000:.1f}x the 2 000 msg/s "
           f"of 20 vehicles at rtf 10 (dropped {viewer.dropped}; one drain of 1 s of sim "
           f"takes {view_s / len(by_second) * 1e3:.0f} ms of the 100 ms it has)")
+    one, batch = len(first) / timings["one"], len(first) / timings["batch"]
+    print(f"  drawn message by message          {one:10.0f} msg/s  (baseline)")
+    print(f"  drawn in batches of 1 s of sim    {batch:10.0f} msg/s  = {batch / one:.1f}x")
 
 
 if __name__ == "__main__":
