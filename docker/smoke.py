@@ -17,6 +17,7 @@ import argparse
 import calendar
 import json
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -39,11 +40,12 @@ def docker_stats(cids: list[str]) -> dict[str, tuple[float, float]]:
     stats = {}
     for line in out.splitlines():
         row = json.loads(line)
-        mem = row["MemUsage"].split("/")[0].strip()
-        num, unit = float(mem.rstrip("KMGiB")), mem.lstrip("0123456789.")
-        mib = num * {"KiB": 1 / 1024, "MiB": 1, "GiB": 1024, "B": 1 / 2**20, "kB": 1e3 / 2**20,
-                     "MB": 1e6 / 2**20, "GB": 1e9 / 2**20}.get(unit, 1)
-        stats[row["Name"]] = (float(row["CPUPerc"].rstrip("%")), mib)
+        got = re.match(r"\s*([\d.]+)\s*([kKMGT]?i?B)", row["MemUsage"])     # "21.3MiB / 23.5GiB"
+        if not got:
+            raise ValueError(f"docker stats: unexpected memory figure {row['MemUsage']!r}")
+        unit = got.group(2)
+        scale = (1024 if "i" in unit else 1000) ** "BKMGT".index(unit[0].upper()) / 2**20
+        stats[row["Name"]] = (float(row["CPUPerc"].rstrip("%")), float(got.group(1)) * scale)
     return stats
 
 
