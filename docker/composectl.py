@@ -53,6 +53,13 @@ def wait_for(cond: Callable[[], object], timeout_s: float, what: str, every_s: f
         time.sleep(every_s)
 
 
+def git_revision(root: Path) -> str:
+    """The checkout's revision, for the recordings' metadata (the images have no .git)."""
+    res = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True,
+                         text=True, check=False)
+    return res.stdout.strip() or "unknown"
+
+
 def image_size_mb(tag: str) -> float:
     out = subprocess.run(["docker", "image", "inspect", "-f", "{{.Size}}", tag], capture_output=True,
                          text=True, check=True).stdout
@@ -77,6 +84,7 @@ class Compose:
             "SHOAL_WEB_PORT": str(self.web_port), "SHOAL_GRPC_PORT": str(self.grpc_port),
             "SHOAL_UID": str(os.getuid()), "SHOAL_GID": str(os.getgid()),
             "SHOAL_BASE_IMAGE": base_image or os.environ.get("SHOAL_BASE_IMAGE", LOCAL_BASE),
+            "SHOAL_GIT_REVISION": git_revision(root),
         }
         self._ids: dict[str, str] = {}
         (root / "runs").mkdir(exist_ok=True)

@@ -125,6 +125,9 @@ def main() -> int:
             late = _late_steps(c.recording)
             say("late steps: " + ", ".join(f"{v} {n} of {s} ({100 * n / max(s, 1):.1f} %)"
                                            for v, (n, s) in sorted(late.items())))
+            if rep["run"]["git_revision"] != c.env["SHOAL_GIT_REVISION"]:
+                failures.append(f"recorded git revision {rep['run']['git_revision']!r}, "
+                                f"expected {c.env['SHOAL_GIT_REVISION']!r}")
             if rep["run"]["truncated"]:
                 failures.append("the recording was not finished")
             if sorted(rep["run"]["vehicles"]) != ["auv1", "auv2", "auv3"]:
