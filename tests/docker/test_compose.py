@@ -102,7 +102,11 @@ def test_added_vehicle_joins_and_a_disconnected_vehicle_rejoins(fleet):
     # file while it is written trail the fleet by about a second of wall time)
     t1 = [n.t_ns * 1e-9 for n in nav["auv1"]]
     assert not [t for t in t1 if t_cut + 2.5 * rtf < t < t_back]
-    assert max(t1) == duration and len([t for t in t1 if t > t_back]) > 0.9 * 10 * (duration - t_back)
+    # Zenoh retries the connection with a backoff of up to 4 s: heard again within 10 s of
+    # wall time (0.7 and 3.6 s seen), then every nav message to the end
+    back = [t for t in t1 if t > t_back]
+    assert back and back[0] < t_back + 10 * rtf, (t_back, back[:1])
+    assert max(t1) == duration and len(back) == round((duration - back[0]) * 10) + 1
     # ... and converges again: final coordination errors against its neighbour, and auv4's
     last = {v: ns[-1] for v, ns in nav.items()}
     assert set(last) == {"auv1", "auv2", "auv3", "auv4"}
