@@ -62,9 +62,15 @@ class ZenohSettings:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
             conf.insert_json5("transport/link/tx/lease", str(int(self.lease_ms)))
+            # Reconnect within a second of the medium coming back (a restarted netem, a
+            # network cut healed); Zenoh's default backoff grows to 4 s.
+            conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
         except Exception as exc:
             raise BusConfigError(f"zenoh settings rejected: {exc}") from None
         return conf
+
+
+CONNECT_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
 
 
 class _Handle:

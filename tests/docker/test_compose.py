@@ -57,11 +57,8 @@ def membership(rec, vid: str) -> list[tuple[float, str]]:
     return [(e.t_ns * 1e-9, e.change) for _, e in rec.of_type(m.Membership) if e.vehicle_id == vid]
 
 
-@pytest.mark.skipif(os.environ.get("SHOAL_FAULT_TEST") != "1", reason=(
-    "not yet reliable (issue 6 stays open): after the 30 s cut auv1 is heard again 0.7-12.7 s of "
-    "wall time later, and in one run auv2-auv3 ended at 0.17; run with SHOAL_FAULT_TEST=1"))
 def test_added_vehicle_joins_and_a_disconnected_vehicle_rejoins(fleet):
-    rtf, duration = 10.0, 700.0
+    rtf, duration = 10.0, 800.0
     c = fleet(rtf=rtf, opts=f"--set clock.duration_s={duration:g}")
     c("up", "-d")
     wait_for(lambda: (sim_time_s(c) or 0) >= 10, 120, "the fleet to run")
@@ -105,10 +102,11 @@ def test_added_vehicle_joins_and_a_disconnected_vehicle_rejoins(fleet):
     # file while it is written trail the fleet by about a second of wall time)
     t1 = [n.t_ns * 1e-9 for n in nav["auv1"]]
     assert not [t for t in t1 if t_cut + 2.5 * rtf < t < t_back]
-    # Zenoh retries the connection with a growing backoff: heard again before the end
-    # (0.7, 3.6 and 12.7 s of wall time after the reconnect seen), then every nav to the end
+    # heard again (shoal's connect retry period is at most 1 s; with Zenoh's default backoff,
+    # up to 4 s, this took up to 12.7 s of wall time), then every nav to the end
     back = [t for t in t1 if t > t_back]
     assert back, f"auv1 not heard again after the reconnect at t = {t_back}"
+    print(f"figures: auv1 heard again {(back[0] - t_back) / rtf:.1f} s of wall time after the reconnect")
     assert max(t1) == duration and len(back) == round((duration - back[0]) * 10) + 1
     # ... and converges again: final coordination errors against its neighbour, and auv4's
     last = {v: ns[-1] for v, ns in nav.items()}
