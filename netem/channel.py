@@ -41,7 +41,7 @@ from shoal import messages as m
 from shoal.clock import s_to_ns
 from shoal.modems import tdma_slot_s
 from shoal.rng import name_key, stream_base, uniform2_at, uniform2_vec, uniform_at, uniform_vec
-from shoal.scenario import ChannelCfg, resolve_modem
+from shoal.scenario import ChannelCfg
 
 Vec3 = tuple[float, float, float]
 Event = m.ChannelEvent
@@ -118,7 +118,7 @@ class AcousticChannel:
     def configure(self, cfg: ChannelCfg) -> None:
         """(Re)configure the channel; frames already in flight keep their fates."""
         self.cfg = cfg
-        self.modem = resolve_modem(cfg.modem, cfg.modem_params)
+        self.modem = cfg.modem
         self._airtime: dict[int, tuple[float, int]] = {}
         self.latency_ns = s_to_ns(cfg.latency_s)
         self.max_range_m = cfg.max_range_m
@@ -138,12 +138,12 @@ class AcousticChannel:
         self._snr = cfg.snr
         md = self.modem
         if self._snr is not None:
-            self._noise_db = physics.noise_level_db(md["center_khz"], md["bandwidth_khz"] * 1e3,
+            self._noise_db = physics.noise_level_db(md.center_khz, md.bandwidth_khz * 1e3,
                                                     self._snr.shipping, self._snr.wind_mps)
-            self._alpha = physics.thorp_db_per_km(md["center_khz"]) / 1000.0
+            self._alpha = physics.thorp_db_per_km(md.center_khz) / 1000.0
             self._noise_lin = 10 ** (self._noise_db / 10)
-            self._ebn0_offset = 10 * math.log10(md["bandwidth_khz"] * 1e3 / md["bitrate_bps"]) if \
-                math.isfinite(md["bitrate_bps"]) else 0.0
+            self._ebn0_offset = 0.0 if md.bitrate_bps is None else \
+                10 * math.log10(md.bandwidth_khz * 1e3 / md.bitrate_bps)
         self._tdma = cfg.mac.kind == "tdma"
         if self._tdma:
             self.slot_ns = s_to_ns(tdma_slot_s(cfg))
@@ -210,7 +210,7 @@ class AcousticChannel:
 
     def _per(self, snr_db: float, n_bytes: int) -> float:
         ebn0 = snr_db + self._ebn0_offset
-        return physics.per(physics.ber(ebn0, self.modem["modulation"]), n_bytes)
+        return physics.per(physics.ber(ebn0, self.modem.modulation), n_bytes)
 
     # -- MAC ----------------------------------------------------------------------------
     def _start_time(self, src: str, t_tx: int) -> int | None:
@@ -257,16 +257,14 @@ class AcousticChannel:
         self.stats.frames += 1
         receivers = self._receivers.get(src, ())
         md = self.modem
-        if len(frame) > md["max_frame_bytes"]:
+        if len(frame) > md.max_frame_bytes:
             return [self._drop(src, dst, seq, t_tx_ns, "too_long") for dst in receivers]
         t_start = self._start_time(src, t_tx_ns)
         if t_start is None:
             return [self._drop(src, dst, seq, t_tx_ns, "modem_busy") for dst in receivers]
         air = self._airtime.get(len(frame))
         if air is None:
-            rate = md["bitrate_bps"]
-            bits = 8 * (md["header_bytes"] + len(frame))
-            air_s = md["preamble_s"] + (bits / rate if math.isfinite(rate) else 0.0)
+            air_s = md.airtime_s(len(frame))
             air = self._airtime[len(frame)] = (air_s, s_to_ns(air_s))
         air_s, air_ns = air
         self._tx_busy_until[src] = t_start + air_ns
@@ -277,7 +275,7 @@ class AcousticChannel:
         waiting: list[_Reception] = []
         if self._tdma and t_start > t_tx_ns:
             self._waiting[src] = (t_start, waiting)
-        nbytes = md["header_bytes"] + len(frame)
+        nbytes = md.header_bytes + len(frame)
         if (self._vector_pays and positions and src_pos is not None and len(receivers) >= self.VECTOR_MIN
                 and all(d in positions for d in receivers)):
             cols = self._physics_vec(src, receivers, src_pos, positions, seq, t_start, nbytes)
@@ -323,7 +321,7 @@ class AcousticChannel:
         propagation, c_const = self.cfg.propagation, self._c_const
         if snr_cfg is not None:
             md = self.modem
-            sl, k10, alpha, noise_db = md["source_level_db"], snr_cfg.spreading_k * 10.0, self._alpha, \
+            sl, k10, alpha, noise_db = md.source_level_db, snr_cfg.spreading_k * 10.0, self._alpha, \
                 self._noise_db
         sqrt, log10 = math.sqrt, math.log10
         out = tuple([] for _ in range(6))
@@ -386,7 +384,7 @@ class AcousticChannel:
         if snr_cfg is not None:
             md = self.modem
             r = np.maximum(rng, 1.0)
-            power = md["source_level_db"] - (snr_cfg.spreading_k * 10.0 * np.log10(r) + self._alpha * r)
+            power = md.source_level_db - (snr_cfg.spreading_k * 10.0 * np.log10(r) + self._alpha * r)
             snr = power - self._noise_db
         lost = np.zeros(n, dtype=np.int8)           # 0 none, 1 bernoulli, 2 burst, 3 bit_errors
         if self._p_loss > 0.0:
@@ -463,7 +461,7 @@ class AcousticChannel:
             i_lin += o.power_lin
         sinr = rec.power_db - 10 * math.log10(self._noise_lin + i_lin)
         if uniform_at(self._link(rec.src, rec.dst).bit_errors, rec.seq) < self._per(
-                sinr, self.modem["header_bytes"] + len(rec.frame)):
+                sinr, self.modem.header_bytes + len(rec.frame)):
             return "collision" if interferers else "bit_errors"
         return None
 

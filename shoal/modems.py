@@ -1,50 +1,124 @@
-"""Modem presets (ACOUSTICS.md table), so scenarios say ``modem = "micromodem-fsk"``.
+"""Acoustic modems: the typed ``ModemCfg``, the presets (ACOUSTICS.md table), airtime.
 
-Figures are the manufacturers' published ones: bit rate, largest frame, carrier
-band. Preamble and header are ours (typical: a ~0.5 s detection preamble, a few
-bytes of modem header); source levels are typical of small AUV modems. Every field
-can be overridden in ``[channel.modem_params]``.
+A scenario names a preset (``modem = "micromodem-fsk"``) or gives a table
+(``modem = { preset = "micromodem-fsk", bitrate_bps = 100.0 }``: the preset's values with
+those replaced); ``[channel.modem_params]`` overrides single values of either. After
+loading, ``ChannelCfg.modem`` is always a complete ``ModemCfg``.
+
+Figures are the manufacturers' published ones: bit rate, largest frame, carrier band.
+Preamble and header are ours (typical: a ~0.5 s detection preamble, a few bytes of
+modem header); source levels are typical of small AUV modems.
 """
 
 from __future__ import annotations
 
-import math
+from typing import Annotated, Any, Literal
 
-INF = math.inf
+import msgspec
 
-PRESETS: dict[str, dict] = {
+from shoal.clock import s_to_ns
+from shoal.config import Cfg, NonNegFloat, PosFloat, ScenarioError, check_finite, translate
+
+Modulation = Literal["bpsk", "bfsk", "bpsk-rayleigh"]
+
+
+class ModemCfg(Cfg):
+    """One modem's figures. ``bitrate_bps`` None means an ideal modem: no time on air beyond
+    the preamble (the seed paper's abstraction)."""
+
+    preset: str = "ideal"                      # the preset these values started from
+    bitrate_bps: PosFloat | None = None
+    max_frame_bytes: Annotated[int, msgspec.Meta(ge=1)] = 10**9
+    preamble_s: NonNegFloat = 0.0
+    header_bytes: Annotated[int, msgspec.Meta(ge=0)] = 0
+    center_khz: PosFloat = 25.0
+    bandwidth_khz: PosFloat = 5.0
+    source_level_db: float = 185.0             # dB re 1 uPa at 1 m
+    modulation: Modulation = "bpsk"
+
+    def airtime_s(self, payload_bytes: int) -> float:
+        """preamble + 8 (header + payload) / bit rate: the one airtime formula."""
+        if self.bitrate_bps is None:
+            return self.preamble_s
+        return self.preamble_s + 8 * (self.header_bytes + payload_bytes) / self.bitrate_bps
+
+    def airtime_ns(self, payload_bytes: int) -> int:
+        return s_to_ns(self.airtime_s(payload_bytes))
+
+    @property
+    def min_airtime_s(self) -> float:
+        """The shortest time any frame spends on air (an empty payload)."""
+        return self.airtime_s(0)
+
+
+def _preset(name: str, **values) -> ModemCfg:
+    return ModemCfg(preset=name, **values)
+
+
+PRESETS: dict[str, ModemCfg] = {m.preset: m for m in (
     # airtime 0: only latency and losses (the seed paper's abstraction)
-    "ideal": dict(bitrate_bps=INF, max_frame_bytes=10**9, preamble_s=0.0, header_bytes=0,
-                  center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk"),
+    _preset("ideal"),
     # WHOI Micromodem FSK, rate 0: 80 bps, one 32-byte frame; 25 kHz band, 4 kHz wide
-    "micromodem-fsk": dict(bitrate_bps=80.0, max_frame_bytes=32, preamble_s=0.5, header_bytes=2,
-                           center_khz=25.0, bandwidth_khz=4.0, source_level_db=185.0, modulation="bfsk"),
+    _preset("micromodem-fsk", bitrate_bps=80.0, max_frame_bytes=32, preamble_s=0.5, header_bytes=2,
+            center_khz=25.0, bandwidth_khz=4.0, source_level_db=185.0, modulation="bfsk"),
     # WHOI Micromodem PSK rate 1 (3 x 64 B frames) and rate 5 (8 x 256 B)
-    "micromodem-psk1": dict(bitrate_bps=520.0, max_frame_bytes=192, preamble_s=0.5, header_bytes=4,
-                            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk"),
-    "micromodem-psk5": dict(bitrate_bps=5000.0, max_frame_bytes=2048, preamble_s=0.5, header_bytes=4,
-                            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk"),
+    _preset("micromodem-psk1", bitrate_bps=520.0, max_frame_bytes=192, preamble_s=0.5, header_bytes=4,
+            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk"),
+    _preset("micromodem-psk5", bitrate_bps=5000.0, max_frame_bytes=2048, preamble_s=0.5, header_bytes=4,
+            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk"),
     # Blueprint/Succorfish Nanomodem v3: 640 bps, 64 B, 24-32 kHz
-    "nanomodem-v3": dict(bitrate_bps=640.0, max_frame_bytes=64, preamble_s=0.2, header_bytes=2,
-                         center_khz=28.0, bandwidth_khz=8.0, source_level_db=168.0, modulation="bfsk"),
+    _preset("nanomodem-v3", bitrate_bps=640.0, max_frame_bytes=64, preamble_s=0.2, header_bytes=2,
+            center_khz=28.0, bandwidth_khz=8.0, source_level_db=168.0, modulation="bfsk"),
     # Popoto: 80 - 10240 bps; the robust and the fastest setting
-    "popoto-80": dict(bitrate_bps=80.0, max_frame_bytes=256, preamble_s=0.4, header_bytes=4,
-                      center_khz=30.0, bandwidth_khz=10.0, source_level_db=180.0, modulation="bfsk"),
-    "popoto-10240": dict(bitrate_bps=10240.0, max_frame_bytes=1024, preamble_s=0.4, header_bytes=4,
-                         center_khz=30.0, bandwidth_khz=10.0, source_level_db=180.0, modulation="bpsk"),
+    _preset("popoto-80", bitrate_bps=80.0, max_frame_bytes=256, preamble_s=0.4, header_bytes=4,
+            center_khz=30.0, bandwidth_khz=10.0, source_level_db=180.0, modulation="bfsk"),
+    _preset("popoto-10240", bitrate_bps=10240.0, max_frame_bytes=1024, preamble_s=0.4, header_bytes=4,
+            center_khz=30.0, bandwidth_khz=10.0, source_level_db=180.0, modulation="bpsk"),
     # Sonardyne Modem 6: 100 - 9000 bps (TS0 - TS7)
-    "sonardyne-m6-ts0": dict(bitrate_bps=100.0, max_frame_bytes=512, preamble_s=0.3, header_bytes=4,
-                             center_khz=25.0, bandwidth_khz=6.0, source_level_db=190.0, modulation="bfsk"),
-    "sonardyne-m6-ts7": dict(bitrate_bps=9000.0, max_frame_bytes=4096, preamble_s=0.3, header_bytes=4,
-                             center_khz=25.0, bandwidth_khz=6.0, source_level_db=190.0, modulation="bpsk"),
-}
+    _preset("sonardyne-m6-ts0", bitrate_bps=100.0, max_frame_bytes=512, preamble_s=0.3, header_bytes=4,
+            center_khz=25.0, bandwidth_khz=6.0, source_level_db=190.0, modulation="bfsk"),
+    _preset("sonardyne-m6-ts7", bitrate_bps=9000.0, max_frame_bytes=4096, preamble_s=0.3, header_bytes=4,
+            center_khz=25.0, bandwidth_khz=6.0, source_level_db=190.0, modulation="bpsk"),
+)}
 
 
-def airtime_s(modem: dict, payload_bytes: int) -> float:
-    """preamble + 8 (header + payload) / bit rate."""
-    rate = modem["bitrate_bps"]
-    bits = 8 * (modem["header_bytes"] + payload_bytes)
-    return modem["preamble_s"] + (0.0 if math.isinf(rate) else bits / rate)
+def resolve(spec: Any, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A raw ``channel.modem`` (a preset name, or a table with an optional ``preset``) and
+    ``channel.modem_params`` as the complete, validated table of a ``ModemCfg``.
+
+    Raises ``ScenarioError`` naming the key the user wrote."""
+    overrides = overrides or {}
+    if not isinstance(overrides, dict):
+        raise ScenarioError("channel.modem_params", "expected a table")
+    if isinstance(spec, str):
+        table: dict[str, Any] = {"preset": spec}
+    elif isinstance(spec, dict):
+        table = dict(spec)
+    else:
+        raise ScenarioError("channel.modem", "expected a preset name or a table")
+    name = table.get("preset", "ideal")
+    if name not in PRESETS:
+        raise ScenarioError("channel.modem" if isinstance(spec, str) else "channel.modem.preset",
+                            f"unknown modem {name!r}; known: {', '.join(PRESETS)}")
+    if "preset" in overrides:
+        raise ScenarioError("channel.modem_params.preset", "choose the preset with channel.modem")
+    merged = {**msgspec.to_builtins(PRESETS[name]), **table, **overrides}
+    fields = set(ModemCfg.__struct_fields__)
+
+    def where(path: str) -> str:       # the key the user wrote: a parameter, or the modem table
+        section = "modem_params" if path.split(".")[0] in overrides else "modem"
+        return f"channel.{section}.{path}"
+
+    for key in overrides:
+        if key not in fields:
+            raise ScenarioError(f"channel.modem_params.{key}",
+                                f"unknown modem parameter; known: {', '.join(sorted(fields - {'preset'}))}")
+    try:
+        modem = msgspec.convert(merged, ModemCfg)
+    except msgspec.ValidationError as exc:
+        raise translate(exc, rename=where) from None
+    check_finite(modem, "channel.modem")
+    return msgspec.to_builtins(modem)
 
 
 DEFAULT_TDMA_RANGE_M = 1500.0
@@ -58,9 +132,6 @@ def tdma_slot_s(cfg, payload_bytes: int = COORD_FRAME_BYTES) -> float:
     begins, or half-duplex modems lose it."""
     if cfg.mac.slot_s is not None:
         return cfg.mac.slot_s
-    from shoal.scenario import resolve_modem
-
-    modem = resolve_modem(cfg.modem, cfg.modem_params)
     reach = cfg.mac.max_range_m or cfg.max_range_m or DEFAULT_TDMA_RANGE_M
     c = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else SLOWEST_WATER_MPS
-    return airtime_s(modem, payload_bytes) + cfg.latency_s + reach / c + cfg.mac.guard_s
+    return cfg.modem.airtime_s(payload_bytes) + cfg.latency_s + reach / c + cfg.mac.guard_s

@@ -15,35 +15,23 @@ from __future__ import annotations
 
 import copy
 import math
-import re
 import tomllib
 from pathlib import Path as FsPath
 from typing import Annotated, Any, Literal
 
 import msgspec
 
+from shoal import modems
+from shoal.config import Cfg as _Cfg
+from shoal.config import Fraction, NonNegFloat, PosFloat, ScenarioError, check_finite, translate
 from shoal.keys import RESERVED_IDS
+from shoal.modems import ModemCfg
 
-PosFloat = Annotated[float, msgspec.Meta(gt=0)]
-NonNegFloat = Annotated[float, msgspec.Meta(ge=0)]
-Fraction = Annotated[float, msgspec.Meta(ge=0, le=1)]
 Vec3 = tuple[float, float, float]
 VehicleId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,8}$")]
 FleetName = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 LAWS = ("eq6", "remark6", "stamped")
-
-
-class ScenarioError(ValueError):
-    """Bad scenario input. ``str(err)`` is one line: ``<key>: <problem>``."""
-
-    def __init__(self, key: str, problem: str) -> None:
-        super().__init__(f"{key}: {problem}" if key else problem)
-        self.key, self.problem = key, problem
-
-
-class _Cfg(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):
-    pass
 
 
 class FleetCfg(_Cfg):
@@ -134,8 +122,7 @@ class MacCfg(_Cfg):
 
 class ChannelCfg(_Cfg):
     latency_s: NonNegFloat = 0.0
-    modem: str = "ideal"
-    modem_params: dict[str, float | str] = {}
+    modem: ModemCfg = ModemCfg()     # input: a preset name or a table, plus [channel.modem_params]
     propagation: bool = True         # add range / c to every delay (off: the seed paper's abstraction)
     sound_speed: SoundSpeedCfg = SoundSpeedCfg()
     max_range_m: PosFloat | None = None
@@ -266,15 +253,29 @@ class Scenario(_Cfg, kw_only=True):
     def ids(self) -> list[str]:
         return [v.id for v in self.vehicle]
 
+    def hears(self) -> dict[str, list[str]]:
+        """Whom each vehicle receives from: the medium's initial topology."""
+        return {v.id: list(v.hears) for v in self.vehicle}
+
+
+def _resolve_channel(raw_channel: Any) -> Any:
+    """The raw ``[channel]`` table with its modem resolved: ``modem`` (a preset name or a
+    table) and ``modem_params`` become one complete modem table."""
+    if not isinstance(raw_channel, dict):
+        return raw_channel
+    out = dict(raw_channel)
+    out["modem"] = modems.resolve(out.get("modem", "ideal"), out.pop("modem_params", None))
+    return out
+
 
 def msgspec_convert_channel(raw: dict[str, Any]) -> ChannelCfg:
     """A ``[channel]`` table alone, validated like a scenario's (for tools and tests)."""
     try:
-        cfg = msgspec.convert(raw, ChannelCfg)
+        cfg = msgspec.convert(_resolve_channel(raw), ChannelCfg)
     except msgspec.ValidationError as exc:
-        raise _translate(exc, prefix="channel") from None
-    _check_finite(cfg, "channel")
-    resolve_modem(cfg.modem, cfg.modem_params)
+        raise translate(exc, prefix="channel") from None
+    check_finite(cfg, "channel")
+    _validate_channel(cfg)
     return cfg
 
 
@@ -289,58 +290,14 @@ def resolve_params(model: str, overrides: dict[str, Any], key: str = "vehicle") 
     try:
         params = msgspec.convert(merged, VehicleParams)
     except msgspec.ValidationError as exc:
-        raise _translate(exc, prefix=f"{key}.params") from None
+        raise translate(exc, prefix=f"{key}.params") from None
     if params.tau_u_min_n > params.tau_u_max_n:
         raise ScenarioError(f"{key}.params.tau_u_min_n", "must not exceed tau_u_max_n")
-    _check_finite(params, f"{key}.params")
+    check_finite(params, f"{key}.params")
     return params
 
 
 # -- loading -------------------------------------------------------------------
-
-_MSGSPEC_AT = re.compile(r"^(?P<msg>.*?)(?: - at `\$(?P<path>[^`]*)`)?$")
-
-
-def _dotted(path: str) -> str:
-    return path.lstrip(".").replace("[", ".[")
-
-
-def _translate(exc: msgspec.ValidationError, prefix: str = "") -> ScenarioError:
-    m = _MSGSPEC_AT.match(str(exc))
-    msg, path = (m["msg"], m["path"] or "") if m else (str(exc), "")
-    path = path.lstrip(".")
-    key = ".".join(p for p in (prefix, path) if p)
-    unknown = re.match(r"Object contains unknown field `(.+)`", msg)
-    if unknown:
-        return ScenarioError(f"{key}.{unknown[1]}" if key else unknown[1], "unknown key")
-    missing = re.match(r"Object missing required field `(.+)`", msg)
-    if missing:
-        return ScenarioError(f"{key}.{missing[1]}" if key else missing[1], "required key is missing")
-    msg = (
-        msg.replace("Expected `float`", "expected a number")
-        .replace("Expected `int`", "expected an integer")
-        .replace("Expected `str`", "expected a string")
-        .replace("Expected `array`", "expected an array")
-        .replace("Expected `object`", "expected a table")
-        .replace("Invalid enum value", "invalid value")
-    )
-    return ScenarioError(key, msg[0].lower() + msg[1:] if msg else "invalid")
-
-
-def _check_finite(obj: Any, key: str) -> None:
-    if isinstance(obj, float):
-        if not math.isfinite(obj):
-            raise ScenarioError(key, "must be finite (not nan or inf)")
-    elif isinstance(obj, msgspec.Struct):
-        for name in obj.__struct_fields__:
-            _check_finite(getattr(obj, name), f"{key}.{name}" if key else name)
-    elif isinstance(obj, list | tuple):
-        for i, x in enumerate(obj):
-            _check_finite(x, f"{key}[{i}]")
-    elif isinstance(obj, dict):
-        for k, x in obj.items():
-            _check_finite(x, f"{key}.{k}")
-
 
 def parse_value(text: str) -> Any:
     """A ``--set`` value: a TOML value, or a bare string."""
@@ -374,6 +331,8 @@ def apply_override(raw: dict[str, Any], assignment: str) -> None:
                     raise ScenarioError(dotted, f"{sub} is not a table")
             node[parts[-1]] = value
             return
+        if part == "modem" and isinstance(node.get(part), str):
+            node[part] = {"preset": node[part]}      # a preset name is the short form of a table
         node = node.setdefault(part, {})
         if not isinstance(node, dict):
             raise ScenarioError(".".join(parts[: i + 1]), "is not a table, cannot set a key below it")
@@ -408,11 +367,13 @@ def from_raw(raw: dict[str, Any], overrides: list[str] = (), *,
     raw = copy.deepcopy(raw)
     for assignment in overrides:
         apply_override(raw, assignment)
+    if isinstance(raw.get("channel"), dict):
+        raw["channel"] = _resolve_channel(raw["channel"])
     try:
         scn = msgspec.convert(raw, Scenario)
     except msgspec.ValidationError as exc:
-        raise _translate(exc) from None
-    _check_finite(scn, "")
+        raise translate(exc) from None
+    check_finite(scn, "")
     _validate(scn, set(external_neighbours))
     return scn
 
@@ -463,10 +424,12 @@ def _validate(scn: Scenario, external: set[str] = frozenset()) -> None:
         raise ScenarioError("clock.dt_s", "must not exceed clock.duration_s")
     if 1.0 / c.nav_rate_hz < c.dt_s * (1 - 1e-9):
         raise ScenarioError("clock.nav_rate_hz", "nav period must be at least one step (dt_s)")
-    ch = scn.channel
+    _validate_channel(scn.channel)
+
+
+def _validate_channel(ch: ChannelCfg) -> None:
     if ch.outage is not None and ch.outage.down_fraction >= 1.0:
         raise ScenarioError("channel.outage.down_fraction", "must be below 1 (1 means never up)")
-    resolve_modem(ch.modem, ch.modem_params)
     for i, w in enumerate(ch.outage_windows):
         if w.end_s <= w.start_s:
             raise ScenarioError(f"channel.outage_windows[{i}].end_s", "must be after start_s")
@@ -478,31 +441,3 @@ def _validate(scn: Scenario, external: set[str] = frozenset()) -> None:
                                 "(pip install gsw), or use 'mackenzie'") from None
     if ch.collisions == "sinr" and ch.snr is None:
         raise ScenarioError("channel.collisions", "'sinr' needs the [channel.snr] chain")
-
-
-MODEM_KEYS = {"bitrate_bps": float, "max_frame_bytes": int, "preamble_s": float, "header_bytes": int,
-              "center_khz": float, "bandwidth_khz": float, "source_level_db": float, "modulation": str}
-MODULATIONS = ("bpsk", "bfsk", "bpsk-rayleigh")
-
-
-def resolve_modem(name: str, overrides: dict[str, Any]) -> dict[str, Any]:
-    """A modem preset with ``channel.modem_params`` applied, checked."""
-    from shoal.modems import PRESETS
-
-    if name not in PRESETS:
-        raise ScenarioError("channel.modem", f"unknown modem {name!r}; known: {', '.join(PRESETS)}")
-    modem = dict(PRESETS[name])
-    for key, value in overrides.items():
-        kind = MODEM_KEYS.get(key)
-        where = f"channel.modem_params.{key}"
-        if kind is None:
-            raise ScenarioError(where, f"unknown modem parameter; known: {', '.join(MODEM_KEYS)}")
-        if kind is str:
-            if value not in MODULATIONS:
-                raise ScenarioError(where, f"must be one of {', '.join(MODULATIONS)}")
-        elif isinstance(value, str | bool) or not (value >= 0 if key in ("preamble_s", "header_bytes")
-                                                     else value > 0) or (kind is int and value != int(value)):
-            bound = ">= 0" if key in ("preamble_s", "header_bytes") else "> 0"
-            raise ScenarioError(where, f"expected a {'whole ' if kind is int else ''}number {bound}")
-        modem[key] = kind(value) if kind is not str else value
-    return modem

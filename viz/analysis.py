@@ -214,7 +214,7 @@ def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
               if ev.range_m is not None and ev.reason not in ("too_long", "modem_busy", "superseded")]
     channel["by_range"] = _by_range(ranged)
     mac = scn.channel.mac
-    channel["mac"] = {"kind": mac.kind, "modem": scn.channel.modem}
+    channel["mac"] = {"kind": mac.kind, "modem": scn.channel.modem.preset}
     if mac.kind == "tdma":
         slot = tdma_slot_s(scn.channel)
         channel["mac"] |= {"slot_s": _r(slot), "cycle_s": _r(slot * len(scn.vehicle)),

@@ -11,7 +11,7 @@ from netem import physics as P
 from netem.channel import AcousticChannel
 from shoal import scenario as sc
 from shoal.frame import CoordFrame, encode_frame
-from shoal.modems import PRESETS, airtime_s, tdma_slot_s
+from shoal.modems import PRESETS, tdma_slot_s
 
 S = 1_000_000_000
 
@@ -36,8 +36,7 @@ def test_ber_curves_are_ordered():
 
 
 def test_fsk_frame_airtime():
-    assert airtime_s(PRESETS["micromodem-fsk"], 32) >= 3.2
-    assert 8 * 32 / 80 == 3.2
+    assert PRESETS["micromodem-fsk"].airtime_s(32) >= 3.2
 
 
 def test_transmission_loss_and_noise_are_in_db_and_sum_powers():
@@ -70,7 +69,7 @@ def test_delivered_delay_is_latency_plus_range_over_c_plus_airtime():
         delivered += ch.due(t + 9 * S)
     assert len(delivered) == 400
     c = P.mackenzie_mps(27.0, 35.0, 10.0)
-    air = airtime_s(PRESETS["micromodem-fsk"], 31)
+    air = PRESETS["micromodem-fsk"].airtime_s(31)
     for rx, ev in delivered:
         expect = 0.3 + ev.range_m / c + air
         assert (ev.t_rx_ns - ev.t_tx_ns) * 1e-9 == pytest.approx(expect, abs=2e-9)
@@ -150,7 +149,7 @@ def test_aloha_collides_and_tdma_does_not():
 
 def test_aloha_throughput_follows_g_exp_minus_2g():
     """Pure ALOHA with Poisson traffic from many senders: S = G e^{-2G}."""
-    n_senders, air = 200, airtime_s(PRESETS["micromodem-fsk"], 31)
+    n_senders, air = 200, PRESETS["micromodem-fsk"].airtime_s(31)
     for G in (0.25, 0.5, 1.0):
         ch = channel({"modem": "micromodem-fsk", "collisions": "drop", "propagation": False}, hub(n_senders))
         rnd = random.Random(int(G * 100))

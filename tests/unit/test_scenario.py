@@ -41,6 +41,22 @@ def test_resolved_scenario_round_trips(paper_raw):
     assert sc.from_raw(sc.to_builtins(s)) == s
 
 
+def test_the_modem_is_typed_whether_named_or_given_as_a_table(paper_raw):
+    named = sc.from_raw(paper_raw, ["channel.modem=micromodem-fsk",
+                                    "channel.modem_params.bitrate_bps=100"])
+    table = sc.from_raw(paper_raw, ['channel.modem={ preset = "micromodem-fsk", bitrate_bps = 100.0 }'])
+    short = sc.from_raw(paper_raw, ["channel.modem=micromodem-fsk", "channel.modem.bitrate_bps=100"])
+    assert named == table == short
+    modem = named.channel.modem
+    assert (modem.preset, modem.bitrate_bps, modem.max_frame_bytes, modem.modulation) == \
+        ("micromodem-fsk", 100.0, 32, "bfsk")
+    # 0.5 s preamble + 8 bits x (2 header + 31 payload bytes) at 100 bit/s
+    assert modem.airtime_s(31) == pytest.approx(0.5 + 8 * 33 / 100)
+    assert sc.from_raw(sc.to_builtins(named)) == named
+    ideal = sc.from_raw(paper_raw).channel.modem
+    assert ideal.preset == "ideal" and ideal.airtime_s(10_000) == 0.0
+
+
 def _vehicle(raw, vid):
     return next(v for v in raw["vehicle"] if v["id"] == vid)
 
@@ -84,6 +100,11 @@ BAD_CASES = {
                             "channel.modem_params.bitrate_bps", "> 0"),
     "unknown modem parameter": (lambda r: r["channel"].update(modem_params={"baud": 80}),
                                 "channel.modem_params.baud", "unknown modem parameter"),
+    "bad field of a modem table": (lambda r: r["channel"].update(modem={"preset": "nanomodem-v3",
+                                                                       "header_bytes": -1}),
+                                   "channel.modem.header_bytes", ">= 0"),
+    "unknown preset in a modem table": (lambda r: r["channel"].update(modem={"preset": "acme"}),
+                                        "channel.modem.preset", "unknown modem"),
     "sinr without snr": (lambda r: r["channel"].update(collisions="sinr"), "channel.collisions", "snr"),
     "window ends before it starts": (
         lambda r: r["channel"].update(outage_windows=[{"start_s": 5.0, "end_s": 1.0}]),
