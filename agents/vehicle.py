@@ -130,7 +130,7 @@ class Vehicle:
         out = StepOutput()
         if t_ns >= self._next_tx_ns:
             frame = encode_frame(CoordFrame(self.id, self.seq, t_ns, gamma))
-            out.tx = m.AcommsTx(t_ns=t_ns, vehicle_id=self.id, frame=frame)
+            out.tx = m.AcommsTx(t_ns=t_ns, vehicle_id=self.id, seq=self.seq, frame=frame)
             self.seq = (self.seq + 1) & 0xFFFFFFFF
             self._slot_ns += self.broadcast_ns
             self._next_tx_ns = self._slot_ns + self._jitter(self._slot_ns)
@@ -172,37 +172,50 @@ class Vehicle:
         return self.x[0], self.x[1], self.x[2]
 
 
-class VehicleNode:
-    """Binds a ``Vehicle`` to a ``Bus``: callbacks enqueue, ``tick`` does the work.
+LATENESS_KEPT = 10_000      # per report: the lateness of each frame used (a bounded sample)
 
-    Receives ``acomms/rx`` (frames for this vehicle) and the medium's topology
-    (whom this vehicle hears: it changes when vehicles join at run time);
-    publishes ``nav``, ``acomms/tx`` and, on ``announce()``, whom it hears and who
-    hears it, so that netem can route frames to and from a vehicle it did not know.
+
+class VehicleNode:
+    """A ``Vehicle`` as a role (``shoal.roles``): callbacks enqueue, ``tick`` does the work.
+
+    Receives ``acomms/rx`` (frames for this vehicle) and the medium's topology (whom this
+    vehicle hears: it changes when vehicles join at run time); publishes ``nav``,
+    ``acomms/tx`` and, on ``announce()`` (at its first tick and every heartbeat), whom it
+    hears and who hears it, so that netem can route frames to and from a vehicle it did
+    not know. A received frame is held until the first step at or after its arrival
+    time; one used at a later step than that is counted ``frames_used_late`` (the one
+    fidelity defect a live fleet can have: a discrete run never has any).
     """
 
-    def __init__(self, vehicle: Vehicle, bus: Bus, keys: Keys, heard_by: list[str] = ()) -> None:
+    kind = "agent"
+    stepped = True
+
+    def __init__(self, vehicle: Vehicle, bus: Bus, keys: Keys, heard_by: list[str] = (),
+                 end_ns: int | None = None) -> None:
         self.vehicle, self.bus, self.keys = vehicle, bus, keys
+        self.id = vehicle.id
         self.heard_by = list(heard_by)
+        self.end_ns = end_ns
         self.inbox = Inbox()
         self.topology = Inbox()
         self._pending: list[m.AcommsRx] = []      # received, arrival time not reached yet
-        self.rejected: Counter = Counter()
+        self._rejected: Counter = Counter()
+        self.frames_used_late = 0
+        self._lateness: list[int] = []
         self._subs = [
             bus.subscribe(keys.rx(vehicle.id), self._on_rx),
             bus.subscribe(keys.topology, self._on_topology),
         ]
         self._token = bus.declare_token(keys.alive("agent", vehicle.id))
         self._announced = False
-        self.on_used = None       # optional hook (t_ns, rx) for every frame handed to the vehicle
 
     def _on_rx(self, key: str, payload: bytes) -> None:
-        msg = m.decode_counted(payload, m.AcommsRx, self.rejected, "rx_decode")
+        msg = m.decode_counted(payload, m.AcommsRx, self._rejected, "rx_decode")
         if msg is not None:
             self.inbox.put(msg)
 
     def _on_topology(self, key: str, payload: bytes) -> None:
-        msg = m.decode_counted(payload, m.Topology, self.rejected, "topology_decode")
+        msg = m.decode_counted(payload, m.Topology, self._rejected, "topology_decode")
         if msg is not None:
             self.topology.put(msg)
 
@@ -211,6 +224,17 @@ class VehicleNode:
                          hears=sorted(self.vehicle.coord.neighbours), heard_by=self.heard_by)
         self.bus.publish(self.keys.announce(self.vehicle.id), m.encode(msg))
         self._announced = True
+
+    # -- the role ---------------------------------------------------------------------
+    def due_ns(self) -> int | None:
+        t = self.vehicle.t_ns
+        return None if self.end_ns is not None and t >= self.end_ns else t
+
+    def has_input(self) -> bool:
+        return False          # frames wait for their step: a vehicle ticks on its grid only
+
+    def start_at(self, t_ns: int) -> None:
+        self.vehicle.start_at(t_ns)
 
     def tick(self, t_ns: int) -> StepOutput:
         if not self._announced:
@@ -227,14 +251,34 @@ class VehicleNode:
             due = [rx for rx in self._pending if rx.t_ns <= t_ns]
             self._pending = [rx for rx in self._pending if rx.t_ns > t_ns] if len(due) < len(
                 self._pending) else []
-        if due and self.on_used is not None:
-            for rx in due:
-                self.on_used(t_ns, rx)
+        dt = self.vehicle.dt_ns
+        for rx in due:
+            late = t_ns - rx.t_ns
+            if late >= dt:
+                self.frames_used_late += 1
+            if len(self._lateness) < LATENESS_KEPT:
+                self._lateness.append(late)
         out = self.vehicle.step(t_ns, due)
         if out.nav is not None:
             self.bus.publish(self.keys.nav(self.vehicle.id), m.encode(out.nav))
         if out.tx is not None:
             self.bus.publish(self.keys.tx(self.vehicle.id), m.encode(out.tx))
+        return out
+
+    def heartbeat(self, t_ns: int) -> None:
+        self.announce(t_ns)        # a restarted netem learns whom this vehicle hears
+
+    def counters(self) -> dict[str, int]:
+        c = self.vehicle.counters
+        return {"steps": c.steps, "frames_sent": c.frames_sent, "frames_used": c.frames_used,
+                "frames_used_late": self.frames_used_late}
+
+    def rejected(self) -> dict[str, int]:
+        return dict(self.vehicle.counters.rejected + self._rejected)
+
+    def take_lateness(self) -> list[int]:
+        """Per frame used since the last call: the step time that used it minus its arrival."""
+        out, self._lateness = self._lateness, []
         return out
 
     def close(self) -> None:

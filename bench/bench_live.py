@@ -29,7 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from fleet.launcher import free_port  # noqa: E402
+from fleet.commands.up import free_port  # noqa: E402
 from shoal import messages as m  # noqa: E402
 from shoal.frame import CoordFrame, encode_frame  # noqa: E402
 from shoal.keys import Keys  # noqa: E402
@@ -74,7 +74,7 @@ def lateness_and_late_steps(out: Path) -> tuple[np.ndarray, int, int]:
     stats = agent_stats(out)
     lat = np.array([x for s in stats for x in s.lateness_ns], dtype=float) * 1e-9
     finals = {s.id: s for s in stats if s.final}
-    late = sum(s.counters["late_steps"] for s in finals.values())
+    late = sum(s.counters["pacing_late_steps"] for s in finals.values())
     steps = sum(s.counters["steps"] for s in finals.values())
     return lat, late, steps
 
@@ -170,7 +170,7 @@ def bench_hop(tmp: Path, quick: bool) -> None:
             def send_tx(i):
                 t = max(0, clock.now_ns())
                 frame = encode_frame(CoordFrame("auv1", i, t, 1.0))
-                bus.publish(keys.tx("auv1"), m.encode(m.AcommsTx(t_ns=t, vehicle_id="auv1", frame=frame)))
+                bus.publish(keys.tx("auv1"), m.encode(m.AcommsTx(t_ns=t, vehicle_id="auv1", seq=i, frame=frame)))
 
             def send_ping(i):
                 bus.publish("bench/ping", i.to_bytes(4, "big") + b"\0" * 80)

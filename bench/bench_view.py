@@ -29,7 +29,7 @@ import rerun as rr  # noqa: E402
 from shoal import messages as m  # noqa: E402
 from shoal import scenario as sc  # noqa: E402
 from shoal.keys import Keys  # noqa: E402
-from viz.live_view import LiveViewer  # noqa: E402
+from viz.live_view import ViewerNode  # noqa: E402
 
 N = 20
 
@@ -85,7 +85,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         stream = rr.RecordingStream("shoal-bench", recording_id="bench")
         stream.save(str(Path(tmp) / "bench.rrd"))
-        viewer = LiveViewer(_NoBus(), Keys("paper"), stream, scenario())
+        viewer = ViewerNode(_NoBus(), Keys("paper"), stream, scenario())
         # The live viewer drains every 0.1 s of wall time: 1 s of simulation at rtf 10.
         by_second: dict[int, list] = {}
         for key, payload in msgs:
@@ -94,7 +94,7 @@ def main() -> None:
         for second in sorted(by_second):
             for key, payload in by_second[second]:
                 viewer._on_msg(key, payload)
-            viewer.drain()
+            viewer.tick()
         stream.flush()
         view_s = time.perf_counter() - t0
         # message by message against batches, on the same first 20 s of traffic
@@ -103,17 +103,17 @@ def main() -> None:
         for mode in ("one", "batch"):
             stream2 = rr.RecordingStream("shoal-bench", recording_id=f"bench-{mode}")
             stream2.save(str(Path(tmp) / f"{mode}.rrd"))
-            v2 = LiveViewer(_NoBus(), Keys("paper"), stream2, scenario())
+            v2 = ViewerNode(_NoBus(), Keys("paper"), stream2, scenario())
             t1 = time.perf_counter()
             if mode == "one":
                 for key, payload in first:
                     v2._on_msg(key, payload)
-                    v2.drain()
+                    v2.tick()
             else:
                 for second in sorted(by_second)[:20]:
                     for key, payload in by_second[second]:
                         v2._on_msg(key, payload)
-                    v2.drain()
+                    v2.tick()
             stream2.flush()
             timings[mode] = time.perf_counter() - t1
     rate = len(msgs) / view_s

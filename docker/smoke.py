@@ -123,7 +123,7 @@ def main() -> int:
                 f"final error {worst:.4f}, worst pair below 0.1 at {settle:.1f} s, fleet speed "
                 f"{rep['speed']['fleet_mean_gamma_dot_last_fifth']:.5f}")
             late = _late_steps(c.recording)
-            say("late steps: " + ", ".join(f"{v} {n} of {s} ({100 * n / max(s, 1):.1f} %)"
+            say("pacing late steps (jitter, no effect on results): " + ", ".join(f"{v} {n} of {s} ({100 * n / max(s, 1):.1f} %)"
                                            for v, (n, s) in sorted(late.items())))
             if rep["run"]["git_revision"] != c.env["SHOAL_GIT_REVISION"]:
                 failures.append(f"recorded git revision {rep['run']['git_revision']!r}, "
@@ -188,7 +188,7 @@ def _late_steps(recording: Path) -> dict[str, tuple[int, int]]:
     out = {}
     for _, st in read_recording(recording).of_type(m.Stats):
         if st.role == "agent":
-            out[st.id] = (st.counters.get("late_steps", 0), st.counters.get("steps", 0))
+            out[st.id] = (st.counters.get("pacing_late_steps", 0), st.counters.get("steps", 0))
     return out
 
 

@@ -1,14 +1,29 @@
-"""Shared pieces of the command line: exit codes, argument types, scenario loading."""
+"""What every command shares, written once: exit codes, argument types, scenario loading,
+the Zenoh flags and the live session (signals, the bus), run metadata, output checks.
+
+Each subcommand is a module of ``fleet.commands`` with its parser and its body.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import math
 import os
+import signal
+import subprocess
+import sys
+import threading
+import time
 from pathlib import Path
 
+from shoal import __version__
+from shoal import messages as m
 from shoal import scenario as sc
+
+NETEM_PORT = 7447
+DEFAULT_NETEM = f"tcp/127.0.0.1:{NETEM_PORT}"
 
 EXIT_OK, EXIT_RUNTIME, EXIT_INPUT = 0, 1, 2
 
@@ -98,3 +113,120 @@ def load_scenario(args) -> tuple[sc.Scenario, str]:
     return scn, path.read_text(encoding="utf-8")
 
 
+
+
+def port_arg(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a port number") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"port {value} must be in 1..65535")
+    return value
+
+
+def rtf_arg(text: str) -> float | None:
+    """``--rtf``: a real-time factor in the paced clock's range, or ``max`` (lockstep: as
+    fast as the slowest process; returned as None)."""
+    if text.strip().lower() == "max":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is neither a number nor 'max'") from None
+    if not (m.RTF_MIN <= value <= m.RTF_MAX):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} must be from {m.RTF_MIN:g} to {m.RTF_MAX:g} (simulated seconds per wall second), "
+            "or 'max' for lockstep")
+    return value
+
+
+def rtf_text(rtf: float | None) -> str:
+    return "max" if rtf is None else f"{rtf:g}"
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def git_revision() -> str:
+    """The source's git revision; in an image (no .git), the one it was built from."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short=12", "HEAD"], capture_output=True, text=True,
+            cwd=Path(__file__).resolve().parent, timeout=5, check=False,
+        )
+        if out.stdout.strip():
+            return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return os.environ.get("SHOAL_GIT_REVISION") or "unknown"
+
+
+def open_recording(out, scn: sc.Scenario, scenario_toml: str, tool: str, **extra):
+    """An MCAP writer of the shoal layout, with the run's metadata (written once for all)."""
+    from viz.mcap_io import McapRunWriter
+
+    return McapRunWriter(out, scenario_toml=scenario_toml, scenario_resolved=sc.to_builtins(scn), metadata={
+        "version": __version__, "git_revision": git_revision(), "seed": scn.seed,
+        "fleet": scn.fleet.name, "law": scn.coordination.law, "tool": tool, **extra})
+
+
+def writable_file(path: Path):
+    """Create ``path`` (and its folder) for writing, or an ``InputError`` that says why not."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return open(path, "wb")  # noqa: SIM115 - the caller closes it
+    except OSError as exc:
+        raise cannot_write(path, exc) from None
+
+
+# -- the live commands ------------------------------------------------------------------
+
+def add_zenoh_args(p: argparse.ArgumentParser, *, listen: list[str], connect: list[str]) -> None:
+    g = p.add_argument_group("zenoh (as in zenoh-python's examples)")
+    g.add_argument("--mode", "-m", default="peer", choices=("peer", "client"),
+                   help="session mode (default peer)")
+    g.add_argument("--connect", "-e", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to connect to (repeatable; default {', '.join(connect) or 'none'})")
+    g.add_argument("--listen", "-l", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to listen on (repeatable; default {', '.join(listen)})")
+    g.add_argument("--config", "-c", metavar="FILE", help="a zenoh JSON5 config file to start from")
+    p.set_defaults(_listen_default=listen, _connect_default=connect)
+
+
+def zenoh_settings(args):
+    from shoal.zbus import ZenohSettings
+
+    return ZenohSettings(mode=args.mode, connect=args.connect or list(args._connect_default),
+                         listen=args.listen or list(args._listen_default), config_file=args.config)
+
+
+@contextlib.contextmanager
+def live_session(args):
+    """Open the bus (counting and waking: ``shoal.bus.TrackedBus``), turn SIGINT/SIGTERM
+    into a stop event, close everything on exit (Zenoh's threads would otherwise keep
+    the process alive)."""
+    from shoal.bus import TrackedBus
+    from shoal.zbus import BusConfigError, ZenohBus
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        bus = TrackedBus(ZenohBus(zenoh_settings(args)))
+    except BusConfigError as exc:
+        raise InputError(str(exc)) from None
+    stop_wakes = threading.Thread(target=lambda: (stop.wait(), bus.wake.set()), daemon=True)
+    stop_wakes.start()
+    try:
+        yield bus, stop
+    finally:
+        bus.close()
+
+
+def print_config(scn: sc.Scenario) -> int:
+    import json
+
+    print(json.dumps(sc.to_builtins(scn), indent=2, sort_keys=True))
+    return EXIT_OK

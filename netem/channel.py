@@ -504,6 +504,31 @@ class AcousticChannel:
             if iv and iv[0][1] < horizon:
                 self._tx_intervals[src] = [x for x in iv if x[1] >= horizon]
 
+    # (provisional: the channel split brings the final version)
+    @property
+    def min_delay_ns(self) -> int:
+        return self.latency_ns + self.modem.airtime_ns(0)
+
+    def final_horizon_ns(self, known_ns: int) -> int | None:
+        h = None
+        if self._tdma:
+            h = known_ns + self.min_delay_ns
+        if self.cfg.collisions != "none":
+            h = known_ns + self.latency_ns if h is None else min(h, known_ns + self.latency_ns)
+        if self.cfg.half_duplex:
+            h = known_ns if h is None else min(h, known_ns)
+        return h
+
+    def release(self, known_ns: int):
+        h = self.final_horizon_ns(known_ns)
+        return self.due(h if h is not None else 2**63 - 1)
+
+    def next_final_ns(self) -> int | None:
+        if not self._queue:
+            return None
+        h0 = self.final_horizon_ns(0)
+        return None if h0 is None else self._queue[0][0] - h0
+
     def next_due_ns(self) -> int | None:
         return self._queue[0][0] if self._queue else None
 

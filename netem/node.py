@@ -1,50 +1,71 @@
-"""The netem node: binds an ``AcousticChannel`` to a ``Bus``.
+"""The medium as a role (``shoal.roles``): an ``AcousticChannel`` bound to a ``Bus``.
 
-Subscribes to every vehicle's ``acomms/tx`` (frames to transmit), ``nav``
-(geometry) and ``announce`` (whom a vehicle hears, who hears it), and to the
-fleet's liveliness. Publishes each delivery on ``shoal/<fleet>/<dst>/acomms/rx`` at
-its arrival time, every fate and every membership change (``joined``/``lost``) on
+Subscribes to every vehicle's ``acomms/tx`` (frames to transmit), ``nav`` (geometry),
+``announce`` (whom a vehicle hears, who hears it) and ``netem/control`` (live channel
+changes), and reads the fleet's presence. Publishes each delivery on
+``shoal/<fleet>/<dst>/acomms/rx`` as soon as its fate is final (it carries its arrival
+time; the receiver holds it until then), every fate and every membership change on
 ``shoal/<fleet>/netem/events``, and the hears-map on ``shoal/<fleet>/netem/topology``
 whenever it changes and every ``topology_period_ns`` of simulation time.
 
-Callbacks only enqueue (thread-safe: Zenoh calls back on its own threads);
-``tick(t_ns)`` does the work. Malformed input is counted per kind, never raised:
-the medium keeps running whatever is thrown at it.
+The medium is opaque: it carries a frame's bytes with the sequence number of its
+``AcommsTx`` and never parses them, so any application payload can use the channel.
+
+``tick(t)`` means "every frame sent before t has reached me": it submits the queued
+frames (in order of transmit time) and releases every delivery whose fate that makes
+final. In a discrete or lockstep run the premise is exact. A paced netem ticks when a
+frame comes, at ``now + lead_ns`` (its lookahead), and counts where the premise failed:
+``submitted_late`` (a frame sent before a horizon already used to release deliveries
+whose fate it could have changed: only channels with collisions, half-duplex or TDMA)
+and ``released_late`` (a delivery published more than a step after its arrival time: the
+receiver may have used it late).
+
+Geometry: a frame sent at t_tx sees every vehicle where its latest nav at or before t_tx
+put it, whenever that nav arrived, so the fates and delays of range-dependent channels
+do not depend on the order in which processes ran.
+
+Callbacks only enqueue (thread-safe: Zenoh calls back on its own threads). Malformed
+input is counted per kind, never raised: the medium keeps running whatever is thrown at it.
 """
 
 from __future__ import annotations
 
-import threading
 from collections import Counter
 
 from netem.channel import AcousticChannel
 from shoal import messages as m
 from shoal import scenario as sc
 from shoal.bus import Bus, Inbox
-from shoal.frame import FrameError, decode_frame
 from shoal.keys import Keys
+from shoal.presence import Presence
 
 TOPOLOGY_PERIOD_NS = 10_000_000_000
+HISTORY_SLACK_NS = 1_000_000_000     # keep nav this far behind the horizon (a paced netem's stragglers)
 
 
 class NetemNode:
+    kind = "netem"
+    id = "netem"
+    stepped = False
+
     def __init__(
         self, channel: AcousticChannel, bus: Bus, keys: Keys, hears: dict[str, list[str]],
-        wake: threading.Event | None = None, topology_period_ns: int = TOPOLOGY_PERIOD_NS,
+        *, dt_ns: int, lead_ns: int = 0, topology_period_ns: int = TOPOLOGY_PERIOD_NS,
+        presence: Presence | None = None,
     ) -> None:
         self.channel, self.bus, self.keys = channel, bus, keys
+        self.dt_ns, self.lead_ns = dt_ns, lead_ns
         self.hears = {k: list(v) for k, v in hears.items()}
         self.channel.set_topology(self.hears)
-        self.positions: dict[str, tuple[float, float, float]] = {}
-        # Latest raw nav payload per vehicle, decoded only when geometry is needed
-        # (at a transmission): nav comes at 10 Hz, frames at ~2 Hz.
-        self._nav_raw: dict[str, bytes] = {}
-        self._nav_lock = threading.Lock()
-        self.inbox = Inbox(wake)                  # (vid, AcommsTx) to transmit
-        self.control = Inbox(wake)                # announcements and liveliness changes
-        self.rejected: Counter = Counter()
+        self._nav_in = Inbox()                        # (vid, raw nav payload)
+        self._nav: dict[str, list[tuple[int, tuple[float, float, float]]]] = {}   # vid -> [(t_ns, position)]
+        self.inbox = Inbox()                          # (vid, AcommsTx) to transmit
+        self.control = Inbox()                        # announcements and channel changes
+        self._rejected: Counter = Counter()
         self.members: dict[tuple[str, str], bool] = {}
         self.changes: list[m.ChannelChange] = []
+        self.submitted_late = self.released_late = 0
+        self._horizon_used = 0                        # the latest known-horizon a release relied on
         self._topology_period_ns = topology_period_ns
         self._next_topology_ns = 0
         self._subs = [
@@ -52,75 +73,87 @@ class NetemNode:
             bus.subscribe(keys.all_nav, self._on_nav),
             bus.subscribe(keys.all_announce, self._on_announce),
             bus.subscribe(keys.netem_control, self._on_control),
-            bus.subscribe_liveliness(keys.all_alive, self._on_alive),
         ]
+        self._own_presence = presence is None
+        self.presence = presence or Presence(bus, keys)
         self._token = bus.declare_token(keys.alive("netem", "netem"))
 
     # -- callbacks: decode, check, enqueue ------------------------------------------
     def _on_tx(self, key: str, payload: bytes) -> None:
         kind, vid = self.keys.classify(key)
-        msg = m.decode_counted(payload, m.AcommsTx, self.rejected, "tx_decode")
+        msg = m.decode_counted(payload, m.AcommsTx, self._rejected, "tx_decode")
         if msg is None:
             return
         if msg.vehicle_id != vid:
-            self.rejected["tx_key_mismatch"] += 1
+            self._rejected["tx_key_mismatch"] += 1
             return
         self.inbox.put((vid, msg))
 
     def _on_nav(self, key: str, payload: bytes) -> None:
         kind, vid = self.keys.classify(key)
         if vid is not None:
-            with self._nav_lock:
-                self._nav_raw[vid] = payload
+            self._nav_in.put((vid, payload))
 
     def _on_announce(self, key: str, payload: bytes) -> None:
         kind, vid = self.keys.classify(key)
-        msg = m.decode_counted(payload, m.Announce, self.rejected, "announce_decode")
+        msg = m.decode_counted(payload, m.Announce, self._rejected, "announce_decode")
         if msg is None:
             return
         if msg.vehicle_id != vid:
-            self.rejected["announce_key_mismatch"] += 1
+            self._rejected["announce_key_mismatch"] += 1
             return
         self.control.put(msg)
 
     def _on_control(self, key: str, payload: bytes) -> None:
-        msg = m.decode_counted(payload, m.ChannelSet, self.rejected, "control_decode")
+        msg = m.decode_counted(payload, m.ChannelSet, self._rejected, "control_decode")
         if msg is not None:
             self.control.put(msg)
 
     def _reconfigure(self, msg: m.ChannelSet, t_ns: int) -> m.ChannelChange:
         """Apply ``channel.*`` assignments to the running channel, validated as at load."""
-        raw = {"channel": sc.to_builtins(self.channel.cfg)}
         try:
-            for a in msg.assignments:
-                if not a.strip().startswith("channel."):
-                    raise sc.ScenarioError(a.partition("=")[0], "only channel.* keys can change at run time")
-                sc.apply_override(raw, a)
-            cfg = sc.msgspec_convert_channel(raw["channel"])
+            cfg = sc.reconfigured_channel(self.channel.cfg, msg.assignments)
         except sc.ScenarioError as exc:
             return m.ChannelChange(t_ns=t_ns, assignments=msg.assignments, applied=False, error=str(exc))
         self.channel.configure(cfg)
         return m.ChannelChange(t_ns=t_ns, assignments=msg.assignments, applied=True)
 
-    def _on_alive(self, key: str, alive: bool) -> None:
-        parsed = self.keys.parse_alive(key)
-        if parsed is not None:
-            self.control.put((parsed, alive))
-
-    # -- work -------------------------------------------------------------------------
-    def _geometry(self) -> dict[str, tuple[float, float, float]]:
-        with self._nav_lock:
-            raw, self._nav_raw = self._nav_raw, {}
-        for vid, payload in raw.items():
-            msg = m.decode_counted(payload, m.Nav, self.rejected, "nav_decode")
+    # -- geometry ---------------------------------------------------------------------
+    def _take_nav(self) -> None:
+        """Decode the nav that came (every one: a malformed one is counted) into each
+        vehicle's track, oldest first (one publisher's messages come in order)."""
+        for vid, payload in self._nav_in.drain():
+            msg = m.decode_counted(payload, m.Nav, self._rejected, "nav_decode")
             if msg is None:
                 continue
             if msg.vehicle_id != vid:
-                self.rejected["nav_key_mismatch"] += 1
+                self._rejected["nav_key_mismatch"] += 1
                 continue
-            self.positions[vid] = msg.position_m
-        return self.positions
+            self._nav.setdefault(vid, []).append((msg.t_ns, msg.position_m))
 
+    def positions_at(self, t_ns: int, vids) -> dict[str, tuple[float, float, float]]:
+        """Each of ``vids`` where its latest nav at or before ``t_ns`` put it (if known)."""
+        out = {}
+        for vid in vids:
+            for t, pos in reversed(self._nav.get(vid, ())):    # newest first: usually the first fits
+                if t <= t_ns:
+                    out[vid] = pos
+                    break
+        return out
+
+    def _trim_history(self, horizon_ns: int) -> None:
+        """Forget nav that no frame sent from ``horizon_ns`` on can need: per vehicle, keep
+        the latest entry at or before the horizon and everything after it."""
+        for track in self._nav.values():
+            keep = 0
+            for i in range(len(track) - 1, 0, -1):
+                if track[i][0] <= horizon_ns:
+                    keep = i
+                    break
+            if keep:
+                del track[:keep]
+
+    # -- work -------------------------------------------------------------------------
     def _apply_announce(self, msg: m.Announce) -> bool:
         new = {k: list(v) for k, v in self.hears.items()}
         new[msg.vehicle_id] = [h for h in msg.hears if h != msg.vehicle_id]
@@ -138,58 +171,79 @@ class NetemNode:
         self.bus.publish(self.keys.topology, m.encode(msg))
         self._next_topology_ns = t_ns + self._topology_period_ns
 
-    def tick(self, t_ns: int, release_ns: int | None = None) -> None:
-        """Apply control input, submit queued transmissions, publish what arrives by
-        ``release_ns`` (default ``t_ns``).
+    def _membership(self, t_ns: int) -> None:
+        for (role, ident), alive in self.presence.changes():
+            if self.members.get((role, ident)) == alive or (role, ident) == ("netem", "netem"):
+                continue
+            self.members[(role, ident)] = alive
+            self.bus.publish(self.keys.events, m.encode(m.Membership(
+                t_ns=max(t_ns, 0), role=role, vehicle_id=ident, change="joined" if alive else "lost")))
 
-        A live netem releases deliveries a little ahead of their arrival time: each
-        carries its arrival time and the receiving node holds it until then, so the
-        transport's latency and jitter do not shift when a vehicle uses a frame.
-        """
+    def tick(self, t_ns: int) -> None:
+        """Take control input and membership changes, submit every queued frame, publish
+        every delivery made final by "all frames sent before ``t_ns`` + lead are in"."""
         publish, events_key = self.bus.publish, self.keys.events
+        self._membership(t_ns)
         changed = False
         for item in self.control.drain():
             if isinstance(item, m.Announce):
                 changed |= self._apply_announce(item)
-            elif isinstance(item, m.ChannelSet):
+            else:
                 change = self._reconfigure(item, t_ns)
                 self.changes.append(change)
                 publish(events_key, m.encode(change))
-            else:
-                (role, ident), alive = item
-                if self.members.get((role, ident)) == alive or (role, ident) == ("netem", "netem"):
-                    continue
-                self.members[(role, ident)] = alive
-                change = "joined" if alive else "lost"
-                publish(events_key, m.encode(
-                    m.Membership(t_ns=t_ns, role=role, vehicle_id=ident, change=change)))
         if changed or t_ns >= self._next_topology_ns:
             self.publish_topology(t_ns)
 
+        known = t_ns + self.lead_ns
+        self._take_nav()
         pending = self.inbox.drain()
-        positions = self._geometry() if pending else self.positions
-        for vid, tx in pending:
-            try:
-                frame = decode_frame(tx.frame)
-            except FrameError as exc:
-                self.rejected[f"frame_{exc.kind}"] += 1
-                continue
-            if frame.src != vid:
-                self.rejected["frame_src_mismatch"] += 1
-                continue
-            for ev in self.channel.submit(vid, frame.seq, tx.t_ns, tx.frame, positions):
+        if pending:
+            pending.sort(key=lambda item: (item[1].t_ns, item[0]))
+            checked = self.channel.final_horizon_ns(0) is not None
+            for vid, tx in pending:
+                if checked and tx.t_ns < self._horizon_used:
+                    self.submitted_late += 1
+                positions = self.positions_at(tx.t_ns, [vid, *self.channel.receivers_of(vid)])
+                for ev in self.channel.submit(vid, tx.seq, tx.t_ns, tx.frame, positions):
+                    publish(events_key, m.encode(ev))
+        released = self.channel.release(known)
+        if released:
+            self._horizon_used = max(self._horizon_used, known)
+            late_before = t_ns - self.dt_ns
+            for rx, ev in released:
+                if rx is not None:
+                    if rx.t_ns < late_before:
+                        self.released_late += 1
+                    publish(self.keys.rx(rx.vehicle_id), m.encode(rx))
                 publish(events_key, m.encode(ev))
-        release = t_ns if release_ns is None else self.channel.safe_release_ns(t_ns, release_ns)
-        for rx, ev in self.channel.due(release):
-            if rx is not None:
-                publish(self.keys.rx(rx.vehicle_id), m.encode(rx))
-            publish(events_key, m.encode(ev))
+        self._trim_history(known - HISTORY_SLACK_NS)
 
-    def next_due_ns(self) -> int | None:
-        """Arrival time of the next queued delivery (for a live loop to sleep until)."""
-        return self.channel.next_due_ns()
+    # -- the role -----------------------------------------------------------------------
+    def due_ns(self) -> int | None:
+        """When the next tick can release something (or the topology is due again)."""
+        nxt = self.channel.next_final_ns()
+        due = self._next_topology_ns
+        return due if nxt is None else min(due, nxt - self.lead_ns)
+
+    def has_input(self) -> bool:
+        return bool(len(self.inbox) or len(self.control) or self.presence.has_changes())
+
+    def heartbeat(self, t_ns: int) -> None:
+        pass
+
+    def counters(self) -> dict[str, int]:
+        st = self.channel.stats
+        return {"frames": st.frames, "delivered": st.delivered, "in_flight": self.channel.pending,
+                "submitted_late": self.submitted_late, "released_late": self.released_late,
+                **{f"dropped_{k}": v for k, v in sorted(st.dropped.items())}}
+
+    def rejected(self) -> dict[str, int]:
+        return dict(self._rejected)
 
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
+        if self._own_presence:
+            self.presence.close()
         self._token.undeclare()

@@ -11,6 +11,7 @@ their ``step``.
 from __future__ import annotations
 
 import threading
+from collections import Counter
 from collections.abc import Callable
 from typing import Protocol
 
@@ -179,3 +180,110 @@ class MemoryBus:
         self._subs.clear()
         self._live_subs.clear()
         self._route_cache.clear()
+
+
+class TrackedBus:
+    """A ``Bus`` that counts, per key, what this process published and what its
+    subscriptions delivered, and sets ``wake`` after every delivery.
+
+    Live drivers run their roles on it: ``wake`` lets one loop sleep for every role's
+    input at once, and the counts let a lockstep peer say "I published n messages on k
+    since my last report" and a receiver wait until it holds all n (``Ledger``), whatever
+    order the transport brings them in (Zenoh orders one publisher's messages per key, not
+    across keys or across subscribers, which run on threads of their own)."""
+
+    def __init__(self, inner: Bus, wake: threading.Event | None = None) -> None:
+        self.inner = inner
+        self.wake = wake or threading.Event()
+        self.received: Counter = Counter()
+        self._sent: Counter = Counter()
+        self._patterns: list[str] = []
+        self._lock = threading.Lock()
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.inner.publish(key, payload)
+        with self._lock:
+            self._sent[key] += 1
+
+    def take_sent(self, skip=None) -> dict[str, int]:
+        """What was published since the last call, per key (``skip(key)``: leave it out)."""
+        with self._lock:
+            sent, self._sent = self._sent, Counter()
+        return {k: n for k, n in sorted(sent.items()) if not (skip and skip(k))}
+
+    def subscribe(self, keyexpr: str, callback: Callback) -> Subscription:
+        received, lock, wake = self.received, self._lock, self.wake
+
+        def counted(key: str, payload: bytes) -> None:
+            try:
+                callback(key, payload)          # enqueue first: counted means "in the inbox"
+            finally:
+                with lock:
+                    received[key] += 1
+                wake.set()
+
+        self._patterns.append(keyexpr)
+        return self.inner.subscribe(keyexpr, counted)
+
+    def subscribes_to(self, key: str) -> bool:
+        return any(keyexpr_matches(p, key) for p in self._patterns)
+
+    def received_on(self, key: str) -> int:
+        with self._lock:
+            return self.received[key]
+
+    def declare_token(self, key: str) -> Token:
+        return self.inner.declare_token(key)
+
+    def subscribe_liveliness(self, keyexpr: str, callback: LivelinessCallback) -> Subscription:
+        wake = self.wake
+
+        def woken(key: str, alive: bool) -> None:
+            try:
+                callback(key, alive)
+            finally:
+                wake.set()
+
+        return self.inner.subscribe_liveliness(keyexpr, woken)
+
+    def serve(self, key: str, reply: Callable[[], bytes | None]) -> Subscription:
+        return self.inner.serve(key, reply)
+
+    def query(self, key: str, timeout_s: float = 1.0) -> list[bytes]:
+        return self.inner.query(key, timeout_s)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+class Ledger:
+    """What peers said they sent against what arrived, on the keys this process receives.
+
+    ``expect(sent)`` adds a peer's report (``Done.sent`` or ``Window.sent``); ``missing()``
+    is what is still on its way. Counts are cumulative, so a report can be matched
+    whatever order reports and messages arrive in; an extra message (a stray publisher on
+    a key) can only make a wait end one message early, never block it."""
+
+    def __init__(self, bus: TrackedBus) -> None:
+        self.bus = bus
+        self.expected: Counter = Counter()
+
+    def expect(self, sent: dict[str, int]) -> None:
+        for key, n in sent.items():
+            if self.bus.subscribes_to(key):
+                self.expected[key] += n
+
+    def missing(self, keys=None) -> dict[str, int]:
+        out = {}
+        for key, n in self.expected.items():
+            if keys is not None and key not in keys:
+                continue
+            short = n - self.bus.received_on(key)
+            if short > 0:
+                out[key] = short
+        return out
+
+    def write_off(self, missing: dict[str, int]) -> None:
+        """Stop waiting for messages that will not come (a lease ran out)."""
+        for key, n in missing.items():
+            self.expected[key] -= n

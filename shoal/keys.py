@@ -4,8 +4,10 @@
     shoal/<fleet>/<vid>/acomms/tx    agent -> netem
     shoal/<fleet>/<vid>/acomms/rx    netem -> agent <vid>
     shoal/<fleet>/netem/events       netem -> recorder, viz
-    shoal/<fleet>/clock              netem queryable
+    shoal/<fleet>/clock              netem queryable (and every process that follows it)
     shoal/<fleet>/alive/<role>/<vid> liveliness
+    shoal/<fleet>/lockstep/window    netem -> everyone (lockstep clock: the window granted)
+    shoal/<fleet>/lockstep/done/<id> a member or observer -> netem (the window is done)
 
 Fleet names and vehicle ids are restricted to ``[A-Za-z0-9_-]`` so that they are
 always a single, wildcard-free key chunk (and fit the 8-byte id field of a frame).
@@ -19,7 +21,7 @@ from dataclasses import dataclass
 ROOT = "shoal"
 ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,8}$")
 FLEET_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
-RESERVED_IDS = frozenset({"netem", "alive", "clock"})
+RESERVED_IDS = frozenset({"netem", "alive", "clock", "lockstep", "recorder", "viewer"})
 
 
 def check_vehicle_id(vid: str) -> str:
@@ -82,6 +84,25 @@ class Keys:
     def clock(self) -> str:
         return f"{ROOT}/{self.fleet}/clock"
 
+    def role_stats(self, role: str, ident: str) -> str:
+        """Where a process of ``role`` publishes its ``Stats``."""
+        return self.netem_stats if role == "netem" else self.stats(ident)
+
+    @property
+    def window(self) -> str:
+        return f"{ROOT}/{self.fleet}/lockstep/window"
+
+    def done(self, ident: str) -> str:
+        return f"{ROOT}/{self.fleet}/lockstep/done/{ident}"
+
+    @property
+    def all_done(self) -> str:
+        return f"{ROOT}/{self.fleet}/lockstep/done/*"
+
+    def is_lockstep(self, key: str) -> bool:
+        """The lockstep clock's own messages (windows, done): not counted in ``sent``."""
+        return key.startswith(f"{ROOT}/{self.fleet}/lockstep/")
+
     def alive(self, role: str, vid: str) -> str:
         return f"{ROOT}/{self.fleet}/alive/{role}/{vid}"
 
@@ -116,7 +137,7 @@ class Keys:
         """Return ``(kind, vehicle_id)`` for a key of this fleet (memoised).
 
         ``kind`` is one of ``nav``, ``tx``, ``rx``, ``announce``, ``stats``, ``events``,
-        ``topology``, ``clock``, ``other``.
+        ``topology``, ``netem_stats``, ``control``, ``clock``, ``window``, ``done``, ``other``.
         """
         hit = _CLASSIFIED.get((self.fleet, key))
         if hit is None:
@@ -140,6 +161,10 @@ class Keys:
             return "control", None
         if rest == ["clock"]:
             return "clock", None
+        if rest == ["lockstep", "window"]:
+            return "window", None
+        if len(rest) == 3 and rest[:2] == ["lockstep", "done"] and ID_RE.match(rest[2]):
+            return "done", rest[2]
         if len(rest) == 2 and rest[1] in ("nav", "announce", "stats") and ID_RE.match(rest[0]):
             return rest[1], rest[0]
         if len(rest) == 3 and rest[1] == "acomms" and rest[2] in ("tx", "rx") and ID_RE.match(rest[0]):

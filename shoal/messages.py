@@ -49,11 +49,14 @@ class Nav(Message, tag="nav/1"):
     neighbours_active: NonNegInt     # |N_i(t)|
 
 
-class AcommsTx(Message, tag="acomms_tx/1"):
-    """A frame handed to the sender's modem at ``t_ns``."""
+class AcommsTx(Message, tag="acomms_tx/2"):
+    """A frame handed to the sender's modem at ``t_ns``. The medium carries ``frame`` as
+    opaque bytes: ``seq`` (the sender's own frame counter) names the frame in every fate,
+    so any application payload can use the channel."""
 
     t_ns: NonNegInt
     vehicle_id: VehicleId
+    seq: Annotated[int, msgspec.Meta(ge=0, lt=2**32)]
     frame: bytes
 
 
@@ -137,11 +140,57 @@ class Topology(Message, tag="topology/1"):
     hears: dict[VehicleId, list[VehicleId]]
 
 
-class ClockInfo(Message, tag="clock/1"):
-    """The fleet's paced clock: t_sim = (wall_ns - epoch_wall_ns) * rtf."""
+RTF_MIN, RTF_MAX = 0.01, 10_000.0      # the paced clock's range (faster: lockstep, ``--rtf max``)
+ClockKind = Literal["paced", "lockstep"]
 
-    epoch_wall_ns: int
-    rtf: Annotated[float, msgspec.Meta(gt=0, le=1e6)]
+
+class ClockInfo(Message, tag="clock/2"):
+    """The fleet's clock, served by netem and by every process that follows it.
+
+    ``paced``: t_sim = (wall_ns - epoch_wall_ns) x rtf. ``lockstep``: netem grants windows of
+    at most ``window_ns`` of simulation time; ``t_ns`` is where the fleet is (the start of
+    the window it is in, or the end of the last one it finished)."""
+
+    kind: ClockKind
+    epoch_wall_ns: int = 0
+    rtf: Annotated[float, msgspec.Meta(ge=RTF_MIN, le=RTF_MAX)] | None = None
+    window_ns: Annotated[int, msgspec.Meta(gt=0)] | None = None
+    t_ns: NonNegInt = 0
+
+
+class Window(Message, tag="window/1"):
+    """Lockstep: netem grants the fleet the simulation time ``[t0_ns, t1_ns)``.
+
+    Every member in ``members`` runs its ticks with t < t1_ns and answers ``Done(t1_ns)``;
+    every observer answers ``Done`` once it holds what the members published for the
+    window. ``sent`` counts what netem published since its previous window, per key, so a
+    receiver knows when it has all of it. ``final``: the run is over at ``t0_ns``."""
+
+    seq: NonNegInt
+    t0_ns: NonNegInt
+    t1_ns: NonNegInt
+    members: list[str]
+    observers: list[str] = []
+    sent: dict[str, NonNegInt] = {}
+    final: bool = False
+
+    @property
+    def t_ns(self) -> int:
+        """A window is stamped by its start (its log time in a recording)."""
+        return self.t0_ns
+
+
+class Done(Message, tag="done/1"):
+    """Lockstep: a process has run every tick before ``t_ns`` (an observer: has written
+    everything the window's members published) and published ``sent`` since its previous
+    ``Done``, per key."""
+
+    t_ns: NonNegInt
+    seq: NonNegInt                   # the window answered
+    role: Literal["agent", "recorder"]
+    id: str
+    sent: dict[str, NonNegInt] = {}
+    final: bool = False
 
 
 class Stats(Message, tag="stats/1"):
@@ -151,7 +200,7 @@ class Stats(Message, tag="stats/1"):
     """
 
     t_ns: NonNegInt
-    role: Literal["agent", "netem", "recorder"]
+    role: Literal["agent", "netem", "recorder", "viewer"]
     id: str
     counters: dict[str, NonNegInt]   # steps, late_steps, frames_used, ... (cumulative)
     rejected: dict[str, NonNegInt]   # malformed input by kind (cumulative)
@@ -163,11 +212,11 @@ class Stats(Message, tag="stats/1"):
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     Nav, AcommsTx, AcommsRx, ChannelEvent, Membership, Announce, Topology, ClockInfo, Stats,
-    ChannelSet, ChannelChange,
+    ChannelSet, ChannelChange, Window, Done,
 )
 AnyMessage = (
     Nav | AcommsTx | AcommsRx | ChannelEvent | Membership | Announce | Topology | ClockInfo | Stats
-    | ChannelSet | ChannelChange
+    | ChannelSet | ChannelChange | Window | Done
 )
 EventMessage = ChannelEvent | Membership | ChannelChange
 

@@ -268,15 +268,30 @@ def _resolve_channel(raw_channel: Any) -> Any:
     return out
 
 
-def msgspec_convert_channel(raw: dict[str, Any]) -> ChannelCfg:
-    """A ``[channel]`` table alone, validated like a scenario's (for tools and tests)."""
+def msgspec_convert_channel(raw: dict[str, Any], *, cross_checks: bool = True) -> ChannelCfg:
+    """A ``[channel]`` table alone, validated like a scenario's (for tools and tests).
+    ``cross_checks`` False: each value alone (types, ranges), not how they combine."""
     try:
         cfg = msgspec.convert(_resolve_channel(raw), ChannelCfg)
     except msgspec.ValidationError as exc:
         raise translate(exc, prefix="channel") from None
     check_finite(cfg, "channel")
-    _validate_channel(cfg)
+    if cross_checks:
+        _validate_channel(cfg)
     return cfg
+
+
+def reconfigured_channel(cfg: ChannelCfg | None, assignments, *, cross_checks: bool = True) -> ChannelCfg:
+    """``cfg`` (default: the defaults) after ``channel.KEY=VALUE`` assignments, validated as
+    at load: what ``shoal channel set`` checks before it asks netem, and netem before it applies."""
+    raw: dict[str, Any] = {"channel": to_builtins(cfg) if cfg is not None else {}}
+    for a in assignments:
+        if "=" not in a or not a.strip().startswith("channel."):
+            raise ScenarioError(a.partition("=")[0].strip(),
+                                "expected channel.<key>=<value>, e.g. channel.bernoulli.p=0.3 "
+                                "(only channel.* keys can change at run time)")
+        apply_override(raw, a)
+    return msgspec_convert_channel(raw["channel"], cross_checks=cross_checks)
 
 
 def resolve_params(model: str, overrides: dict[str, Any], key: str = "vehicle") -> VehicleParams:

@@ -15,7 +15,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 import urllib.request
 from collections import deque
@@ -33,7 +32,18 @@ RING = 50_000
 DRAW_PERIOD_S = 0.1          # at most ten drawing batches per second of wall time
 
 
-class LiveViewer:
+class ViewerNode:
+    """The viewer as a role (``shoal.roles``): callbacks fill a bounded ring buffer; ``tick``
+    draws what came as one batch (repeating samples sent as columns). Drivers tick it at
+    most every ``min_period_s`` of wall time: one Rerun call per message costs far more
+    than one per batch (the compose demo at rtf 5: the viewer took 69 % of a core drawing
+    message by message, 20 % in batches)."""
+
+    kind = "viewer"
+    id = "viewer"
+    stepped = False
+    min_period_s = DRAW_PERIOD_S
+
     def __init__(self, bus, keys: Keys, stream: rr.RecordingStream, scn: sc.Scenario | None,
                  ring: int = RING, log=None) -> None:
         self.keys, self.stream, self.log = keys, stream, log
@@ -41,9 +51,8 @@ class LiveViewer:
         self.ring: deque = deque(maxlen=ring)
         self.dropped = 0
         self.drawn = 0
-        self.rejected = 0            # payloads that did not decode: counted (the recorder keeps them)
+        self._rejected = 0           # payloads that did not decode: counted (the recorder keeps them)
         self.first_nav_wall_ns: dict[str, int] = {}      # vehicle -> wall time its first nav was drawn
-        self.wake = threading.Event()
         self._sub = bus.subscribe(keys.everything, self._on_msg)
         self._token = bus.declare_token(keys.alive("viewer", "viewer"))
         log_to(stream, self.bridge.static(), None)
@@ -55,16 +64,15 @@ class LiveViewer:
         if len(self.ring) == self.ring.maxlen:
             self.dropped += 1        # the oldest sample goes: telemetry, not the fleet's frames
         self.ring.append(payload)
-        self.wake.set()
 
-    def drain(self) -> int:
-        """Draw what has arrived, as one batch (repeating samples sent as columns)."""
+    def tick(self, t_ns: int = 0) -> int:
+        """Draw what has arrived, as one batch."""
         batch = []
         while self.ring:
             try:
                 msg = m.decode(self.ring.popleft())
             except (m.DecodeError, IndexError):
-                self.rejected += 1
+                self._rejected += 1
                 continue
             if isinstance(msg, m.Nav) and msg.vehicle_id not in self.first_nav_wall_ns:
                 self.first_nav_wall_ns[msg.vehicle_id] = time.time_ns()
@@ -78,21 +86,25 @@ class LiveViewer:
         self.drawn += len(batch)
         return len(batch)
 
-    def run(self, stop: threading.Event) -> None:
-        """Draw in batches, at most every ``DRAW_PERIOD_S`` of wall time: one Rerun call
-        per message costs far more than one per batch (the compose demo at rtf 5: the
-        viewer took 69 % of a core drawing message by message, 20 % in batches)."""
-        while not stop.is_set():
-            self.wake.wait(DRAW_PERIOD_S)
-            self.wake.clear()
-            started = time.monotonic()
-            self.drain()
-            stop.wait(max(0.0, DRAW_PERIOD_S - (time.monotonic() - started)))
-        self.drain()
+    def due_ns(self) -> int | None:
+        return None
+
+    def has_input(self) -> bool:
+        return bool(self.ring)
+
+    def heartbeat(self, t_ns: int) -> None:
+        pass
+
+    def counters(self) -> dict[str, int]:
+        return {"drawn": self.drawn, "dropped_behind": self.dropped}
+
+    def rejected(self) -> dict[str, int]:
+        return {"decode": self._rejected} if self._rejected else {}
 
     def close(self) -> None:
         self._token.undeclare()
         self._sub.undeclare()
+        self.tick()
         self.stream.flush()
 
 

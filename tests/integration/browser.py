@@ -17,7 +17,7 @@ import urllib.request
 
 import websocket
 
-from fleet.launcher import free_port
+from fleet.commands.up import free_port
 
 
 def chromium() -> str | None:

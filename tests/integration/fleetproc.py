@@ -17,7 +17,7 @@ import threading
 import time
 from pathlib import Path
 
-from fleet.launcher import free_port
+from fleet.commands.up import free_port
 from shoal import messages as m
 from shoal.keys import Keys
 from shoal.zbus import ZenohBus, ZenohSettings

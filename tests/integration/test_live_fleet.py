@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from fleet.launcher import free_port
+from fleet.commands.up import free_port
 from fleet.runner import run
 from shoal import messages as m
 from shoal import scenario as sc
@@ -142,7 +142,7 @@ def test_two_fleets_on_one_network_do_not_mix(live, tmp_path):
         topics = {t for t, _ in rec.messages}
         assert topics and all(t.startswith(f"shoal/{fleet}/") for t in topics), topics
         navs = [n for _, n in rec.of_type(m.Nav)]
-        assert len(navs) == 3 * 401                     # 40 s at 10 Hz, t = 0 ... 40 s
+        assert len(navs) == 3 * 400                     # 40 s at 10 Hz, t = 0 ... 39.9 s
 
 
 def test_netem_and_recorder_exit_by_themselves_at_the_end(live, tmp_path):
@@ -164,4 +164,4 @@ def test_netem_and_recorder_exit_by_themselves_at_the_end(live, tmp_path):
     finals = {st.id for _, st in rec.of_type(m.Stats) if st.final}
     assert {"netem", *IDS} <= finals
     for v in IDS:
-        assert sum(1 for _, n in rec.of_type(m.Nav) if n.vehicle_id == v) == 601
+        assert sum(1 for _, n in rec.of_type(m.Nav) if n.vehicle_id == v) == 600

@@ -12,7 +12,7 @@ import time
 
 import msgspec
 
-from fleet.launcher import free_port
+from fleet.commands.up import free_port
 from fleet.runner import run
 from shoal import messages as m
 from shoal import scenario as sc
@@ -22,6 +22,9 @@ from viz.mcap_io import read_recording
 
 IDS = ("auv1", "auv2", "auv3")
 N_GARBAGE = 10_000
+FORGED_SEQ = 4_000_000_000     # well-formed frames injected on a vehicle's own tx key: the medium
+#                                carries them (it does not read frames), with sequence numbers
+#                                the vehicles never reach, so their fates stay apart from the run's
 
 
 def garbage(rnd: random.Random, i: int) -> bytes:
@@ -39,12 +42,12 @@ def garbage(rnd: random.Random, i: int) -> bytes:
     if choice == 2:                                    # wrong types
         return msgspec.msgpack.encode({"type": "nav/1", "t_ns": "soon", "gamma": [1, 2]})
     if choice == 3:                                    # NaN gamma inside a well-formed frame
-        return m.encode(m.AcommsTx(t_ns=1, vehicle_id="auv1", frame=nan_frame))
+        return m.encode(m.AcommsTx(t_ns=1, vehicle_id="auv1", seq=FORGED_SEQ, frame=nan_frame))
     if choice == 4:                                    # oversized: a payload, and a frame in a tx
         return b"\x92" + rnd.randbytes(5_000) if i % 16 < 8 else m.encode(
-            m.AcommsTx(t_ns=1, vehicle_id="auv1", frame=good * 40))
-    if choice == 5:                                    # a frame whose key names another vehicle
-        return m.encode(m.AcommsTx(t_ns=1, vehicle_id="auv3", frame=good))
+            m.AcommsTx(t_ns=1, vehicle_id="auv1", seq=FORGED_SEQ, frame=good * 40))
+    if choice == 5:                                    # a transmission whose key names another vehicle
+        return m.encode(m.AcommsTx(t_ns=1, vehicle_id="zz9", seq=FORGED_SEQ, frame=good))
     if choice == 6:                                    # an rx whose frame claims another sender
         return m.encode(m.AcommsRx(t_ns=1, vehicle_id="auv1", src="auv2", seq=1, t_tx_ns=1,
                                    travel_s=0.0, range_m=None, frame=good))
@@ -76,21 +79,23 @@ def test_garbage_on_every_key_is_counted_and_nothing_good_is_lost(live, tmp_path
     assert "rejecting malformed input" in f.log("netem")
     rec = read_recording(out)
     # every garbage payload is in the file: raw on _rejected/<key>, or, where it is a
-    # well-formed message whose frame is the bad part (netem's concern), as a message
+    # well-formed message whose frame is the bad part (the receiver's concern), as a message
+    # (netem's own fates of the forged frames are not garbage: they are told apart by seq)
     kept = {k: rec.rejected.get(f"_rejected/{k}", 0) for k in keys}
     for topic, msg in rec.messages:
-        if topic in kept and getattr(msg, "t_ns", None) == 1:
+        forged_fate = isinstance(msg, m.ChannelEvent) and msg.seq == FORGED_SEQ
+        if topic in kept and getattr(msg, "t_ns", None) == 1 and not forged_fate:
             kept[topic] += 1
     assert kept == {k: N_GARBAGE for k in keys}
     netem_final = [s for _, s in rec.of_type(m.Stats) if s.role == "netem"]
     assert netem_final and netem_final[-1].rejected.get("tx_key_mismatch", 0) >= N_GARBAGE // 8
     navs = [n for _, n in rec.of_type(m.Nav)]
-    assert {v: sum(1 for n in navs if n.vehicle_id == v) for v in IDS} == {v: 3001 for v in IDS}
+    assert {v: sum(1 for n in navs if n.vehicle_id == v) for v in IDS} == {v: 3000 for v in IDS}
     # the channel decided every good frame exactly as the in-process run does
     sim = tmp_path / "sim.mcap"
     run(sc.load(PAPER, ["clock.duration_s=300"]), sim)
     fates = lambda r: sorted((e.src, e.dst, e.seq, e.fate) for _, e in r.of_type(m.ChannelEvent)  # noqa: E731
-                             if e.t_tx_ns < 290e9)
+                             if e.t_tx_ns < 290e9 and e.seq < FORGED_SEQ)
     assert fates(rec) == fates(read_recording(sim))
 
 
@@ -147,14 +152,18 @@ def test_live_channel_reconfiguration_is_applied_and_recorded(live, tmp_path):
     proc = _cli("channel", "set", "channel.bernoulli.p=1.0", "-s", str(PAPER), "-e", f.endpoint)
     assert proc.returncode == 0, proc.stderr
     applied_at = float(proc.stdout.split("t = ")[1].split(" s")[0])
+    # not a probability: refused here, before netem is asked
     bad = _cli("channel", "set", "channel.bernoulli.p=2", "-s", str(PAPER), "-e", f.endpoint)
-    assert bad.returncode == 2 and "<= 1.0" in bad.stderr
+    assert bad.returncode == 2 and "channel.bernoulli.p" in bad.stderr and "<= 1.0" in bad.stderr
+    # fine alone, wrong for this channel (no SNR chain): netem refuses it, with the reason
+    combo = _cli("channel", "set", "channel.collisions=sinr", "--fleet", "paper", "-e", f.endpoint)
+    assert combo.returncode == 2 and "netem refused" in combo.stderr and "snr" in combo.stderr
     f.wait_for(lambda: all(f.t_s(v) >= applied_at + 40 for v in IDS), 30, "the fleet to run on")
     f.close()
     rec = read_recording(out)
     changes = [e for _, e in rec.of_type(m.ChannelChange)]
     assert [(c.assignments, c.applied) for c in changes] == [
-        (["channel.bernoulli.p=1.0"], True), (["channel.bernoulli.p=2"], False)]
+        (["channel.bernoulli.p=1.0"], True), (["channel.collisions=sinr"], False)]
     events = [e for _, e in rec.of_type(m.ChannelEvent)]
     before = [e for e in events if e.t_tx_ns < applied_at * 1e9 - 6e9]
     after = [e for e in events if e.t_tx_ns > applied_at * 1e9 + 1e9]

@@ -10,7 +10,7 @@ import urllib.request
 import pytest
 from rerun.chunk import RrdReader
 
-from fleet.launcher import free_port
+from fleet.commands.up import free_port
 from tests.integration.browser import chromium, screenshot
 from tests.integration.fleetproc import PAPER, ROOT, wait_for_line
 
@@ -57,7 +57,7 @@ def test_live_fleet_drawn_to_a_file(live, tmp_path):
         rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
     for v in IDS:
         assert rows.get(f"/world/paths/{v}") == 1
-        assert rows.get(f"/timeseries/path_error/{v}") == 401       # every nav of t = 0 ... 40 s
+        assert rows.get(f"/timeseries/path_error/{v}") == 400       # every nav of t = 0 ... 39.9 s
     assert rows.get("/timeseries/coordination/auv1-auv2", 0) > 400
     log = f.log("view")
     assert "dropped 0 (behind), 0 rejected" in log

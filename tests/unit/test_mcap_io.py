@@ -76,5 +76,5 @@ def test_reader_decodes_every_message_type(raw, tmp_path):
     assert kinds == {m.Nav, m.AcommsTx, m.AcommsRx, m.ChannelEvent, m.Membership, m.Announce,
                      m.Topology}
     joined = [e.vehicle_id for _, e in rec.of_type(m.Membership) if e.change == "joined"]
-    assert joined == ["auv1", "auv2", "auv3"]
+    assert joined == ["auv1", "auv2", "auv3", "recorder"]
     assert len(rec.messages) == res.messages

@@ -17,7 +17,7 @@ NAV = m.Nav(
 )
 SAMPLES = [
     NAV,
-    m.AcommsTx(t_ns=5, vehicle_id="auv2", frame=b"\x01\x02"),
+    m.AcommsTx(t_ns=5, vehicle_id="auv2", seq=3, frame=b"\x01\x02"),
     m.AcommsRx(t_ns=9, vehicle_id="auv1", src="auv2", seq=3, t_tx_ns=5, travel_s=4e-9,
                range_m=None, frame=b"\x01"),
     m.ChannelEvent(t_ns=5, src="auv2", dst="auv1", seq=3, t_tx_ns=5, fate="dropped", reason="outage"),

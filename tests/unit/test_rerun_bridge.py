@@ -51,7 +51,7 @@ def test_channel_events_become_links_drops_and_delivery_ratio():
 
 def test_other_messages_draw_nothing():
     b = Bridge()
-    assert b.feed(m.AcommsTx(t_ns=0, vehicle_id="auv1", frame=b"x")) == []
+    assert b.feed(m.AcommsTx(t_ns=0, vehicle_id="auv1", seq=0, frame=b"x")) == []
     assert b.feed(m.Membership(t_ns=0, role="agent", vehicle_id="auv1", change="joined")) == []
 
 
@@ -107,10 +107,12 @@ def test_every_message_type_has_a_defined_drawing():
         m.Membership(t_ns=0, role="agent", vehicle_id="auv1", change="lost"),
         m.Announce(t_ns=0, vehicle_id="auv1", hears=["auv2"]),
         m.Topology(t_ns=0, hears={"auv1": ["auv2"]}),
-        m.ClockInfo(epoch_wall_ns=0, rtf=1.0),
+        m.ClockInfo(kind="paced", epoch_wall_ns=0, rtf=1.0),
         m.Stats(t_ns=0, role="agent", id="auv1", counters={}, rejected={}),
         m.ChannelSet(t_ns=0, assignments=["channel.bernoulli.p=0.1"]),
         m.ChannelChange(t_ns=0, assignments=["channel.bernoulli.p=0.1"], applied=True),
+        m.Window(seq=0, t0_ns=0, t1_ns=5, members=["auv1"]),
+        m.Done(t_ns=5, seq=0, role="agent", id="auv1"),
     ]
     samples = SAMPLES + extra
     assert {type(x) for x in samples} == set(m.MESSAGE_TYPES)

@@ -1,12 +1,12 @@
 """``shoal up``: the live fleet on this machine, every role its own OS process.
 
-Starts netem (listening on a free loopback port), the recorder and one agent per
-scenario vehicle (all connecting to netem), shows a status line (simulation time,
-worst coordination error, frames delivered / dropped, late steps), stops every
-child cleanly at the end or on Ctrl-C, then prints the ``shoal analyze`` summary.
+Starts netem (listening on a free loopback port; it will not start the run without the
+recorder), the recorder, the viewer and one agent per scenario vehicle (all connecting to
+netem), shows a status line, stops every child cleanly at the end or on Ctrl-C, then
+prints the ``shoal analyze`` summary. ``--rtf max`` runs the fleet in lockstep.
 
-Children die with the launcher (Linux PR_SET_PDEATHSIG), so a killed launcher
-leaves no orphans; their logs go to ``<out>.logs/<role>.log``.
+Children die with the launcher (Linux PR_SET_PDEATHSIG), so a killed launcher leaves no
+orphans; their logs go to ``<out>.logs/<role>.log``.
 """
 
 from __future__ import annotations
@@ -23,11 +23,26 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from fleet.common import EXIT_OK, EXIT_RUNTIME, cannot_write, have_rerun, load_scenario
+from fleet.common import (
+    EXIT_OK,
+    EXIT_RUNTIME,
+    add_scenario_args,
+    cannot_write,
+    float_arg,
+    have_rerun,
+    load_scenario,
+    port_arg,
+    print_config,
+    rtf_arg,
+    rtf_text,
+    seed_arg,
+)
 from shoal import messages as m
 from shoal.keys import Keys
 
 PR_SET_PDEATHSIG = 1
+STOP_GRACE_S = 15.0
+END_GRACE_S = 60.0          # lockstep: netem and the recorder end by themselves; this is the limit
 
 
 def free_port() -> int:
@@ -41,15 +56,41 @@ def _die_with_parent() -> None:  # runs in the child between fork and exec
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
+def register(sub) -> None:
+    u = sub.add_parser(
+        "up", help="the live fleet on this machine: netem, recorder and every vehicle as processes",
+        description="Start netem, the recorder, the viewer and one agent per vehicle of SCENARIO as OS "
+        "processes on loopback (free ports, multicast off), show a status line, stop everything at the "
+        "end or on Ctrl-C, then print the `shoal analyze` summary of the recording. --rtf X paces the "
+        "fleet at X times real time; --rtf max runs it in lockstep, as fast as its slowest process, with "
+        "every fate and nav sample equal to `shoal sim`'s.",
+    )
+    u.add_argument("scenario", metavar="SCENARIO")
+    u.add_argument("--rtf", type=rtf_arg, default=20.0, metavar="X|max",
+                   help="real-time factor (0.01 to 10000; default 20: the paper's 1000 s in 50 s), or "
+                   "'max': lockstep")
+    u.add_argument("--duration-s", type=float_arg(strictly_positive=True), metavar="S",
+                   help="simulated seconds (overrides clock.duration_s)")
+    u.add_argument("--seed", type=seed_arg, metavar="N", help="random seed (overrides seed)")
+    u.add_argument("--out", "-o", metavar="RUN.mcap", help="recording (default runs/<name>-live.mcap)")
+    u.add_argument("--no-analyze", action="store_true", help="do not print the analysis at the end")
+    u.add_argument("--no-view", action="store_true", help="do not start the Rerun web viewer")
+    u.add_argument("--web-port", type=port_arg, default=9090, metavar="PORT",
+                   help="web viewer port (default 9090)")
+    u.add_argument("--grpc-port", type=port_arg, default=9876, metavar="PORT",
+                   help="viewer data port (default 9876)")
+    add_scenario_args(u)
+    u.set_defaults(func=run)
+
+
 class Status:
     """What the status line shows, from the fleet's own messages."""
 
-    def __init__(self, keys: Keys) -> None:
-        self.keys = keys
+    def __init__(self) -> None:
         self.t_ns = 0
         self.gamma: dict[str, tuple[int, float, float]] = {}   # vid -> (t_ns, gamma, gamma_dot)
         self.delivered = self.dropped = 0
-        self.late: dict[str, int] = {}
+        self.counters: dict[str, dict[str, int]] = {}         # process -> its latest counters
         self.rejected: Counter = Counter()      # malformed input seen by the status line
         self.lock = threading.Lock()
 
@@ -72,24 +113,31 @@ class Status:
 
     def on_stats(self, key: str, payload: bytes) -> None:
         st = m.decode_counted(payload, m.Stats, self.rejected, "stats")
-        if st is None:
-            return
-        with self.lock:
-            self.late[st.id] = st.counters.get("late_steps", 0)
+        if st is not None:
+            with self.lock:
+                self.counters[st.id] = st.counters
+
+    def total(self, name: str) -> int:
+        return sum(c.get(name, 0) for c in self.counters.values())
 
     def line(self, duration_s: float) -> str:
         with self.lock:
             # latest samples come from different steps: compare them at one time
             g = [gam + rate * (self.t_ns - t) * 1e-9 for t, gam, rate in self.gamma.values()]
             err = max(g) - min(g) if len(g) > 1 else float("nan")
-            return (f"t {self.t_ns * 1e-9:7.1f} / {duration_s:g} s   worst coordination error "
-                    f"{err:8.4f}   frames delivered {self.delivered}, dropped {self.dropped}   "
-                    f"late steps {sum(self.late.values())}")
+            defects = sum(self.total(k) for k in ("frames_used_late", "released_late", "submitted_late"))
+            return (f"t {self.t_ns * 1e-9:7.1f} / {duration_s:g} s   worst coordination error {err:8.4f}   "
+                    f"frames delivered {self.delivered}, dropped {self.dropped}   "
+                    f"pacing: {self.total('pacing_late_steps')} steps late (no effect)   "
+                    f"fidelity defects: {defects}")
 
 
-def cmd_up(args) -> int:
+def run(args) -> int:
     scn, _ = load_scenario(args)
+    if args.print_config:
+        return print_config(scn)
     duration = scn.clock.duration_s
+    lockstep = args.rtf is None
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scenario).stem}-live.mcap"
     logs = out.with_suffix(".logs")
     try:
@@ -118,8 +166,8 @@ def cmd_up(args) -> int:
     if not args.no_view and not view:
         print("shoal up: no viewer: rerun-sdk is not installed (pip install 'shoal[view]'); "
               "the run is recorded as usual", file=sys.stderr)
-    waits = ["--wait-for", "recorder"] + (["--wait-for", "viewer"] if view else [])
-    spawn("netem", ["netem", "-s", args.scenario, "--rtf", repr(args.rtf), "-l", endpoint, *waits, *sets])
+    waits = ["--require", "recorder"] + (["--wait-for", "viewer"] if view else [])
+    spawn("netem", ["netem", "-s", args.scenario, "--rtf", rtf_text(args.rtf), "-l", endpoint, *waits, *sets])
     spawn("record", ["record", "-s", args.scenario, "-o", str(out), "-e", endpoint, *sets])
     if view:
         spawn("view", ["view", "-s", args.scenario, "-e", endpoint, "--web-port", str(args.web_port),
@@ -127,8 +175,8 @@ def cmd_up(args) -> int:
     for v in scn.vehicle:
         spawn(v.id, ["agent", "-s", args.scenario, "--id", v.id, "-e", endpoint, *sets])
     agents = [v.id for v in scn.vehicle]
-    print(f"shoal up: fleet {scn.fleet.name}, {len(agents)} vehicles, rtf {args.rtf:g}, "
-          f"netem on {endpoint}; logs in {logs}/", file=sys.stderr)
+    print(f"shoal up: fleet {scn.fleet.name}, {len(agents)} vehicles, rtf {rtf_text(args.rtf)}"
+          f"{' (lockstep)' if lockstep else ''}, netem on {endpoint}; logs in {logs}/", file=sys.stderr)
     if view:
         from viz.live_view import viewer_url
 
@@ -140,14 +188,15 @@ def cmd_up(args) -> int:
     from shoal.zbus import ZenohBus, ZenohSettings
 
     keys = Keys(scn.fleet.name)
-    status = Status(keys)
+    status = Status()
     tty = sys.stderr.isatty()
     failed = False
+    t_start = time.monotonic()
     bus = ZenohBus(ZenohSettings(connect=[endpoint]))
     try:
         bus.subscribe(keys.all_nav, status.on_nav)
         bus.subscribe(keys.events, status.on_event)
-        bus.subscribe(f"{keys.everything.rstrip('*').rstrip('/')}/*/stats", status.on_stats)
+        bus.subscribe(f"shoal/{scn.fleet.name}/*/stats", status.on_stats)
         last_print = 0.0
         while not stop.is_set():
             if all(children[a].poll() is not None for a in agents):
@@ -165,8 +214,16 @@ def cmd_up(args) -> int:
                 sys.stderr.write(f"\r{line}" if tty else f"{line}\n")
                 sys.stderr.flush()
             stop.wait(0.25)
-        if tty:
-            sys.stderr.write(f"\r{status.line(duration)}\n")
+        if lockstep and not stop.is_set():
+            # the run is over: netem grants the last window and the recorder, an observer,
+            # finishes its file once it holds everything; both then exit by themselves
+            for name in ("netem", "record"):
+                try:
+                    children[name].wait(timeout=END_GRACE_S)
+                except subprocess.TimeoutExpired:
+                    print(f"shoal up: {name} did not end within {END_GRACE_S:g} s; stopping it",
+                          file=sys.stderr)
+        sys.stderr.write(("\r" if tty else "") + f"{status.line(duration)}\n")
     finally:
         bus.close()
         # the viewer and the recorder before netem: they finish their files
@@ -175,11 +232,12 @@ def cmd_up(args) -> int:
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
                 try:
-                    p.wait(timeout=15)
+                    p.wait(timeout=STOP_GRACE_S)
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
                     failed = True
+    wall = time.monotonic() - t_start
     codes = {n: p.returncode for n, p in children.items()}
     bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT) and n != "view"}
     if view and codes.get("view") not in (0, -signal.SIGINT):
@@ -188,7 +246,7 @@ def cmd_up(args) -> int:
     if bad:
         print(f"shoal up: children failed: {bad}; logs in {logs}/", file=sys.stderr)
         failed = True
-    print(f"shoal up: recording {out}", file=sys.stderr)
+    print(f"shoal up: recording {out} ({wall:.1f} s of wall time)", file=sys.stderr)
     if not args.no_analyze and out.exists():
         from viz.analysis import analyze, format_report
         from viz.mcap_io import read_recording

@@ -1,0 +1,148 @@
+"""What the live drivers share: the clock's owner and its followers, heartbeats and
+``Stats``, and the outcome of a run.
+
+The process that holds the medium owns the fleet clock: it joins the clock the fleet is
+already running (every follower serves it, so a restarted netem finds it) or waits for
+the fleet (``--wait-for`` roles, and ``--require`` ones it will not start without) and
+starts one. Every other process asks for the clock until someone answers and follows
+its kind: paced or lockstep.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+from shoal import messages as m
+from shoal.bus import RejectLog
+from shoal.keys import Keys
+from shoal.pacing import fetch_clock
+from shoal.roles import role_stats
+
+ASK_EVERY_S = 1.0          # how often a follower asks for the clock
+SAY_EVERY_S = 10.0         # how often it says it is still waiting
+
+
+class ClockRefused(Exception):
+    """The clock's owner will not start (a required process is missing, kinds clash)."""
+
+
+@dataclass
+class Outcome:
+    """How a live process ended, for its last log line and exit code."""
+
+    why: str = ""                      # "end" | "signal" | "no clock" | "refused"
+    driver: str = ""
+    steps: dict[str, int] = field(default_factory=dict)
+    detail: str = ""
+
+
+class Reporter:
+    """Heartbeats and ``Stats`` of a process's roles, once per ``heartbeat_s`` of wall time
+    (default 1 s), and a final ``Stats`` at the end; each kind of rejected input logged once."""
+
+    def __init__(self, roles, bus, keys: Keys, log) -> None:
+        self.roles, self.bus, self.keys = list(roles), bus, keys
+        now = time.monotonic()
+        self._next = [now] * len(self.roles)
+        self._rejects = [RejectLog(log, r.id) for r in self.roles]
+
+    def seconds_to_next(self) -> float:
+        return max(0.0, min(self._next, default=1.0) - time.monotonic())
+
+    def beat(self, t_ns: int, extra=None, *, final: bool = False) -> None:
+        """``extra(role) -> (counters, max_lag_ms)``: what the driver measured of it."""
+        now = time.monotonic()
+        for i, role in enumerate(self.roles):
+            if not final and now < self._next[i]:
+                continue
+            self._next[i] = now + getattr(role, "heartbeat_s", 1.0)
+            role.heartbeat(max(t_ns, 0))
+            counters, lag_ms = extra(role) if extra else ({}, 0.0)
+            self._rejects[i].check(role.rejected())
+            self.bus.publish(self.keys.role_stats(role.kind, role.id), m.encode(
+                role_stats(role, t_ns, counters, final=final, max_lag_ms=lag_ms)))
+
+
+def tick_event_roles(roles, t_ns: int, last_tick: dict | None = None) -> None:
+    """Tick the roles that are not stepped and have input (at most every ``min_period_s``)."""
+    now = time.monotonic()
+    for role in roles:
+        if role.stepped or not role.has_input():
+            continue
+        period = getattr(role, "min_period_s", 0.0)
+        if last_tick is not None and period:
+            if now - last_tick.get(id(role), 0.0) < period:
+                continue
+            last_tick[id(role)] = now
+        role.tick(t_ns)
+
+
+def await_clock(bus, keys: Keys, roles, stop: threading.Event, log, *, timeout_s: float | None = None,
+                rejected: Counter | None = None) -> m.ClockInfo | None:
+    """Ask for the fleet clock until someone answers (observers keep working meanwhile);
+    say so every ten seconds. None if stopped or ``timeout_s`` ran out."""
+    said_at = None
+    start = time.monotonic()
+    while not stop.is_set():
+        info = fetch_clock(bus, keys.clock, timeout_s=ASK_EVERY_S, rejected=rejected)
+        if info is not None:
+            if said_at is not None:
+                log("clock found, starting")
+            return info
+        tick_event_roles(roles, 0)
+        now = time.monotonic()
+        if timeout_s is not None and now - start >= timeout_s:
+            log(f"no fleet clock on {keys.clock} within {timeout_s:g} s: giving up")
+            return None
+        if said_at is None or now - said_at >= SAY_EVERY_S:
+            log(f"waiting for the fleet clock on {keys.clock} (is `shoal netem` running and "
+                "reachable at the --connect endpoint?); asking every second")
+            said_at = now
+        stop.wait(ASK_EVERY_S * 0.25)
+    return None
+
+
+def await_fleet(presence, scn, stop: threading.Event, log, *, wait_for=(), require=(),
+                timeout_s: float = 30.0) -> None:
+    """The owner waits for the scenario's vehicles and the ``wait_for`` / ``require``
+    processes; it refuses to start without a ``require`` one (a run meant to be recorded
+    does not start without its recorder)."""
+    want = {("agent", v) for v in scn.ids()} | {(r, r) for r in (*wait_for, *require)}
+
+    def say(missing) -> None:
+        log(f"netem: waiting up to {timeout_s:g} s for {_names(missing)}")
+
+    missing = presence.wait_for(want, timeout_s, stop, on_wait=say)
+    if stop.is_set():
+        return
+    absent_required = {(r, r) for r in require} & missing
+    if absent_required:
+        raise ClockRefused(f"netem: {_names(absent_required)} did not come within {timeout_s:g} s: not "
+                           "starting a run that is meant to have it (see its log); stopping")
+    if missing:
+        log(f"netem: starting without {_names(missing)} (they join when they come)")
+
+
+def running_clock(bus, keys: Keys, presence, scn, stop: threading.Event, log, **wait) -> m.ClockInfo | None:
+    """The owner's start: the clock the fleet already runs (a restarted netem), asked
+    before and again after waiting for the fleet (followers that reconnect answer once
+    they are back), or None: start a new one."""
+    found = fetch_clock(bus, keys.clock, timeout_s=0.5)
+    if found is None:
+        await_fleet(presence, scn, stop, log, **wait)
+        if not stop.is_set():
+            found = fetch_clock(bus, keys.clock, timeout_s=0.5)
+    return found
+
+
+def _names(pairs) -> str:
+    return ", ".join(sorted(ident if role in ("agent", ident) else f"{role} {ident}"
+                            for role, ident in pairs))
+
+
+def serve_clock(bus, keys: Keys, info_of):
+    """Answer the clock queryable with ``info_of()`` (None: no answer yet)."""
+    return bus.serve(keys.clock, lambda: (lambda i: None if i is None else m.encode(i))(info_of()))

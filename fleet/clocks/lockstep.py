@@ -1,0 +1,388 @@
+"""The lockstep driver: a fleet of processes as fast as its slowest, equal to a discrete run.
+
+Conservative synchronisation. netem (the coordinator) grants a window of simulation time
+``[t0, t1)`` on ``shoal/<fleet>/lockstep/window``; every member (a vehicle) runs its
+steps with t < t1 as fast as it can and answers ``Done(t1)`` on
+``shoal/<fleet>/lockstep/done/<id>``; netem then hands the channel every frame sent
+before t1, publishes every delivery that makes final, and grants the next window.
+
+Why the window may be that long: no frame sent at t can arrive before t + d, d = the
+channel's smallest delay (fixed latency plus the shortest airtime), so no frame sent
+inside a window of at most d is due inside it; a window is also cut at the arrival of
+any delivery whose fate still waits on frames not yet sent (collisions, half-duplex), so
+that it is released, final, before the step that uses it. At least one step.
+
+Every report says how many messages its sender published since its previous one, per
+key (``Window.sent``, ``Done.sent``); a receiver goes on only once it holds them all
+(``shoal.bus.Ledger``), so nothing depends on the order Zenoh delivers keys in. The
+recorder is an observer: it answers ``Done(t1)`` once it has written everything the
+window's members published, and netem lets it trail by one window, no more (its memory
+stays bounded whatever the speed).
+
+Faults: a member that dies is dropped when its liveliness token goes (within the 1 s
+lease); one that lives but does not answer within ``lease_s`` of wall time is dropped
+from that window and logged. A vehicle that joins says hello (a ``Done`` at t = 0) and
+is in the next window, starting at its t0. A restarted netem asks for the clock: the
+followers answer where they are, and it grants from there.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from fleet.clocks.live import ClockRefused, Outcome, Reporter, running_clock, serve_clock, tick_event_roles
+from shoal import messages as m
+from shoal.bus import Inbox, Ledger, TrackedBus
+from shoal.keys import Keys
+
+LEASE_S = 5.0              # wall time a live member may take over one window before it is dropped
+HELLO_EVERY_S = 1.0
+
+
+def window_of(channel, dt_ns: int) -> tuple[int, str]:
+    """The window length for ``channel``, and why (for the start-up log line)."""
+    d = channel.min_delay_ns
+    w = max(dt_ns, d // dt_ns * dt_ns)
+    lat, air = channel.latency_ns * 1e-9, channel.modem.min_airtime_s
+    if d == 0:
+        why = "the channel's smallest delay is zero (no latency, no airtime): one-step windows"
+    elif d < dt_ns:
+        why = (f"the channel's smallest delay, {d * 1e-9:g} s, is shorter than a step: "
+               "one-step windows")
+    else:
+        why = f"the channel's smallest delay: latency {lat:g} s + shortest airtime {air:g} s"
+    if channel.final_horizon_ns(0) is not None:
+        why += ("; a window also ends where a delivery's fate waits on frames not sent yet "
+                "(collisions, half-duplex, TDMA)")
+    return w, why
+
+
+def _ceil(t_ns: int, dt_ns: int) -> int:
+    return -(-t_ns // dt_ns) * dt_ns
+
+
+class _Reports:
+    """The ``Done`` reports seen: the latest time each sender has reached, and the ledger
+    of what they said they sent."""
+
+    def __init__(self, bus: TrackedBus, keys: Keys) -> None:
+        self.inbox = Inbox()
+        self.reached: dict[str, int] = {}
+        self.final: set[str] = set()
+        self.hello: set[str] = set()
+        self.ledger = Ledger(bus)
+        self.rejected = 0
+        self._sub = bus.subscribe(keys.all_done, self._on_done)
+
+    def _on_done(self, key: str, payload: bytes) -> None:
+        try:
+            msg = m.decode(payload, m.Done)
+        except m.DecodeError:
+            self.rejected += 1
+            return
+        self.inbox.put(msg)
+
+    def take(self) -> None:
+        for d in self.inbox.drain():
+            self.ledger.expect(d.sent)
+            self.hello.add(d.id)
+            if d.t_ns >= self.reached.get(d.id, -1):
+                self.reached[d.id] = d.t_ns
+            if d.final:
+                self.final.add(d.id)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class LockstepCoordinator:
+    """netem's side: grants windows, waits for the members and the observers."""
+
+    def __init__(self, medium, bus: TrackedBus, keys: Keys, scn, *, end_ns: int, log,
+                 wait_for=(), require=(), ready_timeout_s: float = 30.0, lease_s: float = LEASE_S) -> None:
+        self.medium, self.bus, self.keys, self.scn, self.log = medium, bus, keys, scn, log
+        self.end_ns, self.lease_s = end_ns, lease_s
+        self.wait_for, self.require, self.ready_timeout_s = wait_for, require, ready_timeout_s
+        self.dt_ns = medium.dt_ns
+        self.window_ns, self.why = window_of(medium.channel, self.dt_ns)
+        self.t_ns = 0
+        self.windows = 0
+        self.dropped: dict[str, int] = {}
+        self.reporter = Reporter([medium], bus, keys, log)
+
+    def _extra(self, role):
+        return {"windows": self.windows, "window_ns": self.window_ns,
+                "members_dropped": sum(self.dropped.values())}, 0.0
+
+    def _start_time(self, stop: threading.Event) -> int | None:
+        info = running_clock(self.bus, self.keys, self.medium.presence, self.scn, stop, self.log,
+                             wait_for=self.wait_for, require=self.require, timeout_s=self.ready_timeout_s)
+        if stop.is_set():
+            return None
+        if info is not None and info.kind != "lockstep":
+            raise ClockRefused("netem: the fleet runs a paced clock (rtf "
+                               f"{info.rtf:g}); start netem with that --rtf to join it, not --rtf max")
+        if info is not None:
+            self.log(f"netem: joined the lockstep clock at t = {info.t_ns * 1e-9:.2f} s")
+            return info.t_ns
+        return 0
+
+    def _next_end(self, t: int) -> int:
+        t1 = min(t + self.window_ns, self.end_ns)
+        head = self.medium.channel.next_due_ns()      # a delivery whose fate is not final yet
+        if head is not None:
+            t1 = min(t1, max(t + self.dt_ns, _ceil(head, self.dt_ns)))
+        return t1
+
+    def _wait(self, stop, reports: _Reports, members, until: int, observers, obs_until: int,
+              *, final: bool = False) -> bool:
+        """Until every member has reached ``until``, every observer ``obs_until`` (``final``:
+        has finished), and every message they said they sent is here; members that die are
+        let go, ones that take longer than the lease are dropped from the window. False if
+        stopped."""
+        presence, wake = self.medium.presence, self.bus.wake
+        deadline = time.monotonic() + self.lease_s
+        while not stop.is_set():
+            wake.clear()
+            reports.take()
+            alive_agents, alive_obs = presence.ids("agent"), presence.ids("recorder")
+            waiting = [v for v in members if v in alive_agents and reports.reached.get(v, -1) < until]
+            waiting += [o for o in observers if o in alive_obs and (
+                o not in reports.final if final else reports.reached.get(o, -1) < obs_until)]
+            missing = reports.ledger.missing()
+            if not waiting and not missing:
+                return True
+            if time.monotonic() >= deadline:
+                for who in waiting:
+                    self.dropped[who] = self.dropped.get(who, 0) + 1
+                self.log(f"netem: lockstep window [{self.t_ns * 1e-9:.2f}, {until * 1e-9:.2f}) s: no answer "
+                         f"within {self.lease_s:g} s from {', '.join(waiting) or 'nobody'}"
+                         + (f"; {sum(missing.values())} messages announced never came" if missing else "")
+                         + "; going on without them")
+                reports.ledger.write_off(missing)
+                for who in waiting:
+                    reports.reached[who] = max(until, obs_until)
+                return True
+            self.reporter.beat(self.t_ns, self._extra)
+            wake.wait(min(0.25, self.reporter.seconds_to_next() or 0.25))
+        return False
+
+    def _greet(self, stop: threading.Event, reports: _Reports) -> None:
+        """Before the first window: every process alive now has found the clock and said
+        hello (so the first window has them all), or the ready time has run out."""
+        presence = self.medium.presence
+        deadline = time.monotonic() + self.ready_timeout_s
+        while not stop.is_set() and time.monotonic() < deadline:
+            self.bus.wake.clear()
+            reports.take()
+            alive = presence.ids("agent") | presence.ids("recorder")
+            if alive <= reports.hello:
+                return
+            self.bus.wake.wait(0.25)
+        late = (presence.ids("agent") | presence.ids("recorder")) - reports.hello
+        if late and not stop.is_set():
+            self.log(f"netem: starting without {', '.join(sorted(late))}: alive but not following the "
+                     "lockstep clock yet (they join a later window)")
+
+    def run(self, stop: threading.Event) -> Outcome:
+        out = Outcome(driver="lockstep")
+        start = self._start_time(stop)
+        if start is None:
+            out.why = "signal"
+            return out
+        self.t_ns = t = start
+        self.log(f"netem: lockstep clock, windows of up to {self.window_ns * 1e-9:g} s of simulation "
+                 f"time: {self.why}")
+        served = serve_clock(self.bus, self.keys, lambda: m.ClockInfo(
+            kind="lockstep", window_ns=self.window_ns, t_ns=self.t_ns))
+        reports = _Reports(self.bus, self.keys)
+        self._greet(stop, reports)
+        seq, prev_t0 = 0, t
+        medium, publish, skip = self.medium, self.bus.publish, self.keys.is_lockstep
+        try:
+            while not stop.is_set():
+                medium.tick(t)
+                reports.take()
+                members = sorted(v for v in medium.presence.ids("agent") if v in reports.hello)
+                observers = sorted(o for o in medium.presence.ids("recorder") if o in reports.hello)
+                if t >= self.end_ns:
+                    self.reporter.beat(t, self._extra, final=True)
+                    publish(self.keys.window, m.encode(m.Window(
+                        seq=seq, t0_ns=t, t1_ns=t, members=members, observers=observers,
+                        sent=self.bus.take_sent(skip=skip), final=True)))
+                    self.log(f"netem: the run ended at t = {t * 1e-9:g} s after {self.windows} windows")
+                    self._wait(stop, reports, [], t, observers, t, final=True)
+                    out.why = "end"
+                    break
+                t1 = self._next_end(t)
+                publish(self.keys.window, m.encode(m.Window(
+                    seq=seq, t0_ns=t, t1_ns=t1, members=members, observers=observers,
+                    sent=self.bus.take_sent(skip=skip))))
+                self.windows += 1
+                if not self._wait(stop, reports, members, t1, observers, prev_t0):
+                    break
+                seq, prev_t0, t = seq + 1, t, t1
+                self.t_ns = t
+                self.reporter.beat(t, self._extra)
+            else:
+                out.why = "signal"
+            if out.why != "end":
+                out.why = out.why or "signal"
+                self.reporter.beat(t, self._extra, final=True)
+        finally:
+            reports.close()
+            served.undeclare()
+        return out
+
+
+class LockstepParticipant:
+    """Every other process: runs its vehicles through each window granted to them; a
+    recorder answers as an observer; a viewer just draws what comes."""
+
+    def __init__(self, roles, bus: TrackedBus, keys: Keys, info: m.ClockInfo, *, log,
+                 presence=None, lease_s: float = LEASE_S) -> None:
+        self.roles, self.bus, self.keys, self.log = list(roles), bus, keys, log
+        self.window_ns, self.lease_s = info.window_ns, lease_s
+        self.stepped = [r for r in self.roles if r.stepped]
+        self.observers = [r for r in self.roles if r.kind == "recorder"]
+        self.reporter = Reporter(self.roles, bus, keys, log)
+        self.presence = presence
+        self.reached = info.t_ns
+        self.started = False
+        self.waited_s = 0.0
+        self.windows = 0
+
+    def _extra(self, role):
+        if role.stepped or role.kind == "recorder":
+            return {"windows": self.windows, "wait_ms": int(self.waited_s * 1e3)}, 0.0
+        return {}, 0.0
+
+    def _ids(self) -> list[tuple[str, str]]:
+        return [(r.kind, r.id) for r in (*self.stepped, *self.observers)]
+
+    def _report(self, t_ns: int, seq: int, final: bool = False) -> None:
+        sent = self.bus.take_sent(skip=self.keys.is_lockstep)
+        for kind, ident in self._ids():
+            self.bus.publish(self.keys.done(ident), m.encode(m.Done(
+                t_ns=t_ns, seq=seq, role=kind, id=ident, sent=sent, final=final)))
+            sent = {}                 # one process, one ledger entry
+
+    def _hold(self, stop, ready, what: str) -> bool:
+        """Wait (ticking observers' input meanwhile) until ``ready()``; after the lease,
+        say what never came and go on. False if stopped."""
+        deadline = time.monotonic() + self.lease_s
+        t0 = time.monotonic()
+        wake = self.bus.wake
+        while not stop.is_set():
+            wake.clear()
+            if ready():
+                self.waited_s += time.monotonic() - t0
+                return True
+            if time.monotonic() >= deadline:
+                self.log(f"lockstep: {what} did not come within {self.lease_s:g} s; going on")
+                return True
+            wake.wait(0.25)
+        return False
+
+    def run(self, stop: threading.Event) -> Outcome:
+        out = Outcome(driver="lockstep")
+        windows = Inbox()
+        sub = self.bus.subscribe(self.keys.window, lambda k, p: windows.put(p))
+        reports = _Reports(self.bus, self.keys) if self.observers else None
+        served = serve_clock(self.bus, self.keys, lambda: m.ClockInfo(
+            kind="lockstep", window_ns=self.window_ns, t_ns=self.reached))
+        said_hello = 0.0
+        ledger = reports.ledger if reports else Ledger(self.bus)
+        last_t1 = -1
+        last_members: list[str] = []
+        try:
+            while not stop.is_set():
+                self.bus.wake.clear()
+                grants = []
+                for payload in windows.drain():
+                    try:
+                        grants.append(m.decode(payload, m.Window))
+                    except m.DecodeError:
+                        continue
+                grants.sort(key=lambda g: (g.t0_ns, g.final))
+                if grants:
+                    said_hello = time.monotonic()
+                elif self._ids() and time.monotonic() - said_hello >= HELLO_EVERY_S:
+                    # hello: to a netem that does not know us yet (a join, a restarted netem)
+                    self._report(self.reached if self.started else 0, 0)
+                    said_hello = time.monotonic()
+                for g in grants:
+                    if g.t1_ns <= last_t1 and not g.final:
+                        continue                    # an old window (a restarted netem's first is newer)
+                    ledger.expect(g.sent)
+                    if g.final:
+                        out.why = "end"
+                        break
+                    last_t1, last_members = g.t1_ns, g.members
+                    if not self._window(stop, g, ledger, reports):
+                        break
+                if out.why == "end":
+                    break
+                if self.stepped and all(r.due_ns() is None for r in self.stepped):
+                    out.why = "end"
+                    break
+                tick_event_roles(self.roles, self.reached)
+                self.reporter.beat(self.reached, self._extra)
+                self.bus.wake.wait(min(0.25, self.reporter.seconds_to_next() or 0.25))
+            else:
+                out.why = "signal"
+            if out.why == "end" and self.observers:
+                alive = (lambda: self.presence.ids("agent")) if self.presence else (lambda: set())
+
+                def all_in() -> bool:
+                    reports.take()
+                    return not ledger.missing() and all(
+                        v in reports.final or v not in alive() for v in last_members)
+
+                self._hold(stop, all_in, "the last messages of the run")
+            tick_event_roles(self.roles, self.reached)
+            self.reporter.beat(self.reached, self._extra, final=True)
+            if out.why == "end" and self._ids():
+                self._report(self.reached, 0, final=True)
+        finally:
+            sub.undeclare()
+            served.undeclare()
+            if reports:
+                reports.close()
+        out.steps = {r.id: r.vehicle.counters.steps for r in self.stepped}
+        return out
+
+    def _window(self, stop, g: m.Window, ledger: Ledger, reports: _Reports | None) -> bool:
+        mine = [r for r in self.stepped if r.id in g.members]
+        watching = [r for r in self.observers if r.id in g.observers]
+        if not mine and not watching:
+            return True
+        for role in mine:
+            if not self.started and role.due_ns() is not None and role.due_ns() < g.t0_ns:
+                role.start_at(g.t0_ns)
+                if g.t0_ns:
+                    self.log(f"{role.id}: joining at t = {g.t0_ns * 1e-9:.2f} s of simulation time")
+        self.started = True
+        if not self._hold(stop, lambda: not ledger.missing(), f"netem's messages of window {g.seq}"):
+            return False
+        for role in mine:
+            while (due := role.due_ns()) is not None and due < g.t1_ns:
+                role.tick(due)
+        if watching:
+            alive = (lambda: self.presence.ids("agent")) if self.presence else (lambda: set(g.members))
+
+            def members_done() -> bool:
+                reports.take()
+                return all(reports.reached.get(v, -1) >= g.t1_ns or v not in alive() for v in g.members) \
+                    and not ledger.missing()
+
+            if not self._hold(stop, members_done, f"the members' messages of window {g.seq}"):
+                return False
+            for role in watching:
+                role.tick(g.t1_ns)
+        self.windows += 1
+        self.reached = g.t1_ns
+        self.reporter.beat(self.reached, self._extra)
+        self._report(g.t1_ns, g.seq)
+        return True

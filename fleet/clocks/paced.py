@@ -1,0 +1,126 @@
+"""The paced driver: a live process's roles on the fleet clock, t_sim = (wall - epoch) x rtf.
+
+A stepped role (a vehicle) is ticked at each of its grid times t_k = k dt as the clock
+reaches it, never skipped: a process that falls behind runs its steps back to back
+until it has caught up. A step that starts more than one step period (dt / rtf of wall
+time) after its deadline is counted ``pacing_late_steps``: that is pacing jitter, the
+VM's sleep granularity and stalls, and it changes no result, because every step runs at
+its own simulation time and every frame carries its arrival time. What would change a
+result is counted apart, where it happens: a frame a vehicle used after its arrival
+(``frames_used_late``), a delivery netem released late or a fate it decided before a
+late frame came (``released_late``, ``submitted_late``).
+
+Event roles (the medium, observers) are ticked at the present time when they have
+input or are due (the medium: when a delivery's fate becomes final).
+
+Sleeps are bounded (0.25 s) and cut short by the bus waking on any delivery. The run
+ends when every stepped role is done, when the clock passes ``end_ns`` for the owner,
+or ``end_grace_s`` of wall time after it for an observer told to exit at the end.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from fleet.clocks.live import Outcome, Reporter, serve_clock, tick_event_roles
+from shoal.bus import TrackedBus
+from shoal.keys import Keys
+from shoal.pacing import PacedClock
+
+MAX_SLEEP_S = 0.25
+CATCH_UP_BATCH = 200       # steps run back to back before the loop looks at input again
+
+
+class PacedDriver:
+    def __init__(self, roles, bus: TrackedBus, keys: Keys, clock: PacedClock, *, log,
+                 end_ns: int | None = None, owner: bool = False, exit_at_end: bool = False,
+                 end_grace_s: float = 2.0) -> None:
+        self.roles, self.bus, self.keys, self.clock, self.log = list(roles), bus, keys, clock, log
+        self.end_ns, self.owner, self.exit_at_end, self.end_grace_s = end_ns, owner, exit_at_end, end_grace_s
+        self.stepped = [r for r in self.roles if r.stepped]
+        self.late = {r.id: 0 for r in self.stepped}
+        self.max_lag_s = {r.id: 0.0 for r in self.stepped}
+        self.reporter = Reporter(self.roles, bus, keys, log)
+
+    def _extra(self, role):
+        if not role.stepped:
+            return {}, 0.0
+        return {"pacing_late_steps": self.late[role.id]}, self.max_lag_s[role.id] * 1e3
+
+    def _start(self) -> None:
+        """Stepped roles begin at the first grid time not yet past (a vehicle that joins a
+        running fleet starts there, from its initial state)."""
+        now = self.clock.now_ns()
+        for role in self.stepped:
+            dt = role.vehicle.dt_ns
+            k = max(0, -(-now // dt))
+            role.start_at(k * dt)
+            if k:
+                self.log(f"{role.id}: joining at t = {k * dt * 1e-9:.2f} s of simulation time")
+
+    def _over(self, now_ns: int) -> bool:
+        if self.stepped and all(r.due_ns() is None for r in self.stepped):
+            return True
+        if self.end_ns is None:
+            return False
+        if self.owner:
+            return now_ns >= self.end_ns
+        if self.exit_at_end:
+            return time.time_ns() >= self.clock.wall_ns_at(self.end_ns) + int(self.end_grace_s * 1e9)
+        return False
+
+    def run(self, stop: threading.Event) -> Outcome:
+        clock, wake = self.clock, self.bus.wake
+        served = serve_clock(self.bus, self.keys, lambda: clock.info)
+        self._start()
+        step_wall_s = {r.id: r.vehicle.dt_ns * 1e-9 / clock.rtf for r in self.stepped}
+        last_tick: dict = {}
+        out = Outcome(driver="paced")
+        now = clock.now_ns()
+        try:
+            while not stop.is_set():
+                wake.clear()
+                now = clock.now_ns()
+                if self._over(now):
+                    out.why = "end"
+                    break
+                next_s = MAX_SLEEP_S
+                for role in self.stepped:
+                    for _ in range(CATCH_UP_BATCH):
+                        due = role.due_ns()
+                        if due is None or due > now:
+                            break
+                        lag = -clock.seconds_until(due)
+                        if lag > step_wall_s[role.id]:
+                            self.late[role.id] += 1
+                        if lag > self.max_lag_s[role.id]:
+                            self.max_lag_s[role.id] = lag
+                        role.tick(due)
+                    due = role.due_ns()
+                    if due is not None:
+                        next_s = min(next_s, clock.seconds_until(due))
+                if now >= 0:
+                    for role in self.roles:
+                        if not role.stepped and not role.has_input():
+                            due = role.due_ns()
+                            if due is not None and due <= now:
+                                role.tick(now)
+                            elif due is not None:
+                                next_s = min(next_s, clock.seconds_until(due))
+                    tick_event_roles(self.roles, now, last_tick)
+                else:
+                    next_s = min(next_s, clock.seconds_until(0))
+                self.reporter.beat(now, self._extra)
+                next_s = min(next_s, self.reporter.seconds_to_next())
+                if next_s > 0:
+                    wake.wait(next_s)
+            else:
+                out.why = "signal"
+            tick_event_roles(self.roles, max(now, 0))
+            self.reporter.beat(max(now, 0) if self.end_ns is None else min(max(now, 0), self.end_ns),
+                               self._extra, final=True)
+        finally:
+            served.undeclare()
+        out.steps = {r.id: r.vehicle.counters.steps for r in self.stepped}
+        return out

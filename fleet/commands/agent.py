@@ -1,0 +1,124 @@
+"""``shoal agent``: one vehicle as its own process; or a new vehicle added to a running fleet."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from fleet.clocks.process import run_live
+from fleet.common import (
+    DEFAULT_NETEM,
+    EXIT_OK,
+    EXIT_RUNTIME,
+    InputError,
+    add_scenario_args,
+    add_zenoh_args,
+    float_arg,
+    live_session,
+    log,
+    print_config,
+)
+from fleet.compose import compose
+from shoal import scenario as sc
+from shoal.clock import s_to_ns
+from shoal.keys import check_vehicle_id
+
+
+def vec3_arg(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        vals = ()
+    if len(vals) != 3 or not all(abs(v) < 1e12 for v in vals):
+        raise argparse.ArgumentTypeError(f"{text!r} is not three numbers X,Y,Z")
+    return vals  # type: ignore[return-value]
+
+
+def ids_arg(text: str) -> list[str]:
+    ids = [t.strip() for t in text.split(",") if t.strip()]
+    for i in ids:
+        try:
+            check_vehicle_id(i)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    return ids
+
+
+def register(sub) -> None:
+    a = sub.add_parser(
+        "agent", help="one vehicle as its own process; or add a new vehicle to a running fleet",
+        description="Run vehicle ID of SCENARIO on the fleet clock served by netem (paced or lockstep: "
+        "it follows the fleet). To add a vehicle that is not in the scenario, give it on the command "
+        "line: --path, --start and --hears at least, e.g. `shoal agent -s scenarios/paper.toml --id auv4 "
+        "--path helix --path-offset 0,0,5 --start 5,-25,10 --gamma0 60 --hears auv3 --heard-by auv3`.",
+    )
+    a.add_argument("--scenario", "-s", required=True, metavar="SCENARIO")
+    a.add_argument("--id", required=True, help="vehicle id (1-8 of A-Za-z0-9_-)")
+    a.add_argument("--model", help="model preset of a new vehicle (default remus100)")
+    a.add_argument("--path", help="path template of a new vehicle (a [paths] name of the scenario)")
+    a.add_argument("--path-offset", type=vec3_arg, metavar="X,Y,Z", help="translation of the path [m]")
+    a.add_argument("--start", type=vec3_arg, metavar="X,Y,Z", help="start position, NED [m]")
+    a.add_argument("--gamma0", type=float, help="initial coordination state")
+    a.add_argument("--hears", type=ids_arg, metavar="ID,ID", help="ids this vehicle receives from")
+    a.add_argument("--heard-by", type=ids_arg, default=[], metavar="ID,ID",
+                   help="ids that should receive this vehicle (netem routes them; they accept it)")
+    a.add_argument("--duration-s", type=float_arg(strictly_positive=True), metavar="S",
+                   help="stop at this simulated time (default clock.duration_s)")
+    a.add_argument("--clock-timeout-s", type=float_arg(strictly_positive=True), metavar="S",
+                   help="give up (exit 1) if no fleet clock answers within S seconds (default: wait)")
+    add_scenario_args(a)
+    add_zenoh_args(a, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM])
+    a.set_defaults(func=run)
+
+
+def agent_scenario(args) -> tuple[sc.Scenario, sc.VehicleCfg]:
+    """The scenario with the agent's vehicle: from the file, or added from the flags."""
+    if not Path(args.scenario).is_file():
+        raise InputError(f"scenario file {args.scenario!r} not found")
+    try:
+        raw = sc.load_raw(args.scenario)
+    except sc.ScenarioError as exc:
+        raise InputError(str(exc)) from None
+    given = {"model": args.model, "path": args.path, "path_offset_m": args.path_offset,
+             "start_position_m": args.start, "gamma0": args.gamma0, "hears": args.hears}
+    given = {k: list(v) if isinstance(v, tuple) else v for k, v in given.items() if v is not None}
+    vehicles = raw.setdefault("vehicle", [])
+    existing = [v for v in vehicles if isinstance(v, dict) and v.get("id") == args.id]
+    external: tuple[str, ...] = ()
+    if existing:
+        existing[0].update(given)
+    else:
+        flag_keys = {"path": "path", "start": "start_position_m", "hears": "hears"}
+        missing = [f"--{k}" for k, key in flag_keys.items() if key not in given]
+        if missing:
+            known = ", ".join(v.get("id", "?") for v in vehicles if isinstance(v, dict))
+            raise InputError(f"vehicle {args.id!r} is not in {args.scenario} ({known}); to add it, "
+                             f"give {' '.join(missing)}")
+        vehicles.append({"id": args.id, **given})
+        external = (args.id,)
+    try:
+        scn = sc.from_raw(raw, list(args.overrides), external_neighbours=external)
+    except sc.ScenarioError as exc:
+        raise InputError(f"{args.scenario}: {exc}") from None
+    return scn, next(v for v in scn.vehicle if v.id == args.id)
+
+
+def run(args) -> int:
+    scn, cfg = agent_scenario(args)
+    if args.print_config:
+        return print_config(scn)
+    duration = args.duration_s if args.duration_s is not None else scn.clock.duration_s
+    with live_session(args) as (bus, stop):
+        comp = compose(scn, bus, vehicles=[cfg.id], heard_by={cfg.id: args.heard_by},
+                       end_ns=s_to_ns(duration))
+        try:
+            out = run_live(comp, bus, scn, stop, log, clock_timeout_s=args.clock_timeout_s)
+        finally:
+            comp.close()
+        node = comp.vehicles[0]
+        why = {"end": "reached the end of the run", "signal": "stopped by a signal",
+               "no clock": "found no fleet clock"}.get(out.why, "stopped")
+        log(f"{cfg.id}: {why} ({out.driver or 'no'} clock) after {node.vehicle.counters.steps} steps; "
+            f"{node.frames_used_late} frames used after their arrival time")
+    return EXIT_RUNTIME if out.why == "no clock" else EXIT_OK

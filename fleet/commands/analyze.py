@@ -1,0 +1,52 @@
+"""``shoal analyze``: the paper's metrics and figures from a recording."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from fleet.common import EXIT_OK, InputError, float_arg
+from shoal import scenario as sc
+
+
+def register(sub) -> None:
+    a = sub.add_parser(
+        "analyze", help="metrics and the paper's figures from a recording",
+        description="Read RUN.mcap (from `shoal sim`; truncated files are read as far as they "
+        "go) and report coordination errors with settle times, fleet speed, path errors and "
+        "channel statistics; optionally write the paper's figures as PNG.",
+    )
+    a.add_argument("recording", metavar="RUN.mcap")
+    a.add_argument("--json", action="store_true", help="print the full report as JSON")
+    a.add_argument("--quiet", "-q", action="store_true",
+                   help="print no report (with --plots: just the files)")
+    a.add_argument("--plots", metavar="DIR", help="write fig1/fig2/fig3 PNGs into DIR")
+    a.add_argument("--after-s", type=float_arg(strictly_positive=False), default=300.0, metavar="S",
+                   help="path errors are reported as maxima over t >= S (default 300)")
+    a.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from viz.analysis import analyze, format_report
+    from viz.mcap_io import read_recording
+
+    path = Path(args.recording)
+    if not path.is_file():
+        raise InputError(f"recording {str(path)!r} not found")
+    try:
+        rec = read_recording(path)
+        an = analyze(rec, after_s=args.after_s)
+    except (ValueError, sc.ScenarioError) as exc:
+        raise InputError(f"{path}: {exc}") from None
+    if args.json:
+        print(json.dumps(an.report, indent=2))
+    elif not args.quiet:
+        print(format_report(an.report))
+    if args.plots:
+        from viz.plots import write_figures
+
+        files = write_figures(an, args.plots)
+        print(("" if args.quiet else "\n") + "figures: " + ", ".join(str(f) for f in files),
+              file=sys.stderr if args.json else sys.stdout)
+    return EXIT_OK

@@ -1,0 +1,91 @@
+"""``shoal netem``: the acoustic medium between live vehicles, and the owner of the fleet clock."""
+
+from __future__ import annotations
+
+from fleet.clocks.process import run_live
+from fleet.common import (
+    DEFAULT_NETEM,
+    EXIT_OK,
+    EXIT_RUNTIME,
+    add_scenario_args,
+    add_zenoh_args,
+    float_arg,
+    live_session,
+    load_scenario,
+    log,
+    print_config,
+    rtf_arg,
+    rtf_text,
+    zenoh_settings,
+)
+from fleet.compose import compose
+from shoal.clock import s_to_ns
+
+OPTIONAL_ROLES = ("recorder", "viewer")
+
+
+def register(sub) -> None:
+    n = sub.add_parser(
+        "netem", help="the acoustic medium between live vehicles, and the fleet clock",
+        description="Relay every vehicle's frames through the scenario's channel (delay, outages, "
+        "loss) and publish each fate; own the fleet clock. --rtf X paces it (t_sim = (wall - epoch) x "
+        "X); --rtf max runs the fleet in lockstep, as fast as its slowest process, with every fate "
+        "and nav sample equal to `shoal sim`'s. A restarted netem joins the clock the fleet runs.",
+    )
+    n.add_argument("--scenario", "-s", required=True, metavar="SCENARIO")
+    n.add_argument("--rtf", type=rtf_arg, default=1.0, metavar="X|max",
+                   help="real-time factor, simulated seconds per wall second (0.01 to 10000; default 1), "
+                   "or 'max': lockstep")
+    n.add_argument("--ready-timeout-s", type=float_arg(strictly_positive=False), default=30.0,
+                   metavar="S", help="wait this long for the scenario's vehicles (and --wait-for, --require) "
+                   "before starting the clock (default 30)")
+    n.add_argument("--lookahead-ms", type=float_arg(strictly_positive=False), default=20.0, metavar="MS",
+                   help="paced: a delivery whose fate waits on later frames (collisions, half-duplex, TDMA) "
+                   "is released this much wall time before its arrival; receivers hold it until then "
+                   "(default 20). Other deliveries are released the moment their frame comes.")
+    n.add_argument("--wait-for", action="append", default=[], choices=OPTIONAL_ROLES,
+                   help="also wait for this process before starting the clock (start without it if it "
+                   "does not come)")
+    n.add_argument("--require", action="append", default=[], choices=OPTIONAL_ROLES,
+                   help="do not start without this process: after --ready-timeout-s, exit 1 and say so "
+                   "(a run meant to be recorded must not run unrecorded)")
+    n.add_argument("--exit-at-end", action="store_true",
+                   help="paced: exit once the clock reaches clock.duration_s (default: run until stopped, "
+                   "for vehicles added later). A lockstep run always ends there.")
+    n.add_argument("--lease-s", type=float_arg(strictly_positive=True), default=5.0, metavar="S",
+                   help="lockstep: a live process that has not finished a window after S seconds of wall "
+                   "time is dropped from it (a dead one goes within the 1 s liveliness lease; default 5)")
+    add_scenario_args(n)
+    add_zenoh_args(n, listen=[DEFAULT_NETEM], connect=[])
+    n.set_defaults(func=run)
+
+
+def run(args) -> int:
+    scn, _ = load_scenario(args)
+    if args.print_config:
+        return print_config(scn)
+    lockstep = args.rtf is None
+    end_ns = s_to_ns(scn.clock.duration_s) if (args.exit_at_end or lockstep) else None
+    with live_session(args) as (bus, stop):
+        lead_ns = 0 if lockstep else int(args.lookahead_ms * 1e6 * args.rtf)
+        comp = compose(scn, bus, medium=True, lead_ns=lead_ns)
+        channel = comp.medium.channel
+        log(f"netem: fleet {scn.fleet.name}, rtf {rtf_text(args.rtf)}, listening on "
+            f"{', '.join(zenoh_settings(args).listen)}")
+        if channel.cfg.mac.kind == "tdma":
+            how = " (computed: airtime + latency + max propagation + guard)" \
+                if channel.cfg.mac.slot_s is None else ""
+            log(f"netem: TDMA slot {channel.slot_ns * 1e-9:.3f} s{how}, "
+                f"cycle {channel.cycle_ns * 1e-9:.3f} s")
+        try:
+            out = run_live(comp, bus, scn, stop, log, rtf=args.rtf, end_ns=end_ns,
+                           wait_for=tuple(args.wait_for), require=tuple(args.require),
+                           ready_timeout_s=args.ready_timeout_s, lease_s=args.lease_s)
+        finally:
+            comp.close()
+        st = channel.stats
+        if out.why == "end" and not lockstep:
+            log(f"netem: the run ended at t = {end_ns * 1e-9:g} s")
+        log(f"netem: stopped ({out.why or 'signal'}); {st.frames} frames, {st.delivered} delivered, "
+            f"dropped {dict(st.dropped)}")
+    return EXIT_RUNTIME if out.why == "refused" else EXIT_OK

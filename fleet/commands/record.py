@@ -1,0 +1,66 @@
+"""``shoal record``: every message of a live fleet, into MCAP."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fleet.clocks.process import run_live
+from fleet.common import (
+    DEFAULT_NETEM,
+    EXIT_OK,
+    add_scenario_args,
+    add_zenoh_args,
+    float_arg,
+    live_session,
+    load_scenario,
+    log,
+    open_recording,
+    print_config,
+    writable_file,
+)
+from fleet.compose import compose
+from shoal.clock import s_to_ns
+
+
+def register(sub) -> None:
+    r = sub.add_parser(
+        "record", help="record every message of a live fleet to MCAP",
+        description="Subscribe to shoal/<fleet>/** and write the same MCAP layout as `shoal sim` "
+        "(so `shoal analyze` reads both). The file is flushed at least every second of wall time; "
+        "SIGINT/SIGTERM finish it. In a lockstep fleet the recorder is an observer: the fleet "
+        "waits for it, so it holds every message.",
+    )
+    r.add_argument("--scenario", "-s", required=True, metavar="SCENARIO")
+    r.add_argument("--out", "-o", required=True, metavar="RUN.mcap")
+    r.add_argument("--flush-every-s", type=float_arg(strictly_positive=True), default=1.0, metavar="S")
+    r.add_argument("--exit-at-end", action="store_true",
+                   help="paced: finish the file and exit once the fleet clock is past clock.duration_s "
+                   "(plus 2 s of wall time for the final stats); default: record until stopped. A lockstep "
+                   "recording always ends with the run.")
+    add_scenario_args(r)
+    add_zenoh_args(r, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM])
+    r.set_defaults(func=run)
+
+
+def run(args) -> int:
+    scn, text = load_scenario(args)
+    if args.print_config:
+        return print_config(scn)
+    out = Path(args.out)
+    fh = writable_file(out)
+    try:
+        with live_session(args) as (bus, stop):
+            writer = open_recording(fh, scn, text, "shoal record")
+            comp = compose(scn, bus, recorder=writer, flush_every_s=args.flush_every_s)
+            log(f"record: fleet {scn.fleet.name} -> {out}")
+            try:
+                res = run_live(comp, bus, scn, stop, log, end_ns=s_to_ns(scn.clock.duration_s),
+                               exit_at_end=args.exit_at_end)
+            finally:
+                comp.close()
+            if res.why == "end":
+                log(f"record: the run ended at t = {scn.clock.duration_s:g} s")
+            log(f"record: finished {out} ({writer.messages} messages)")
+    finally:
+        fh.close()
+    return EXIT_OK

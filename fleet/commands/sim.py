@@ -1,0 +1,97 @@
+"""``shoal sim``: the scenario in one process, deterministically, recorded to MCAP."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from fleet.common import (
+    EXIT_OK,
+    add_scenario_args,
+    cannot_write,
+    float_arg,
+    load_scenario,
+    print_config,
+    seed_arg,
+)
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "sim", help="run a scenario in one process, deterministically, and record it to MCAP",
+        description="Run SCENARIO in one process on a discrete clock (bit-for-bit reproducible: "
+        "the same scenario and seed give the same recording), record every message to MCAP, and "
+        "print a summary. Analyse the recording with `shoal analyze`.",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario TOML, e.g. scenarios/paper.toml")
+    p.add_argument("--out", "-o", metavar="RUN.mcap",
+                   help="recording to write (default: runs/<scenario name>.mcap)")
+    p.add_argument("--duration-s", type=float_arg(strictly_positive=True), metavar="S",
+                   help="simulated seconds (overrides clock.duration_s)")
+    p.add_argument("--seed", type=seed_arg, metavar="N", help="random seed (overrides seed)")
+    p.add_argument("--no-record", action="store_true", help="run without writing a recording")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress line")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_scenario_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from fleet.progress import ProgressBar
+    from fleet.runner import run as run_scenario
+
+    scn, text = load_scenario(args)
+    if args.print_config:
+        return print_config(scn)
+    out = None
+    if not args.no_record:
+        out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scenario).stem}.mcap"
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.touch()
+        except OSError as exc:
+            raise cannot_write(out, exc) from None
+    progress = None if args.quiet else ProgressBar(f"sim {scn.fleet.name}")
+    res = run_scenario(scn, out, scenario_toml=text, progress=progress)
+    summary = {
+        "recording": str(out) if out else None,
+        "simulated_s": round(res.sim_s, 3),
+        "wall_s": round(res.wall_s, 3),
+        "speedup_vs_real_time": round(res.speedup, 1),
+        "us_per_vehicle_step": round(res.us_per_vehicle_step, 1),
+        "final_coordination_error": round(res.final_coordination_error, 5),
+        "fleet_speed_last_fifth": round(res.mean_gamma_dot_last_fifth, 5),
+        "v_L": res.v_L,
+        "frames_sent": res.frames_sent,
+        "delivered": res.delivered,
+        "fates": res.fates,
+        "in_flight": res.in_flight,
+        "delivery_ratio": round(res.delivery_ratio, 4),
+        "messages_recorded": res.messages if out else 0,
+        "rejected": res.rejected,
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return EXIT_OK
+    rows = [
+        ("simulated", f"{res.sim_s:.1f} s in {res.wall_s:.2f} s wall ({res.speedup:.0f}x real time, "
+                      f"{res.us_per_vehicle_step:.0f} us per vehicle-step)"),
+        ("final coordination error", f"{res.final_coordination_error:.5f}  (max - min gamma)"),
+        ("fleet speed", f"{res.mean_gamma_dot_last_fifth:.5f}  vs v_L {res.v_L}  "
+                        f"(mean gamma-dot, last fifth; ratio "
+                        f"{res.mean_gamma_dot_last_fifth / res.v_L:.4f})"),
+        ("delivery ratio", f"{res.delivery_ratio:.4f}  ({res.delivered} of {res.fates} fates; "
+                           f"{res.frames_sent} frames sent"
+                           + (f"; {res.in_flight} still in flight at the end)" if res.in_flight else ")")),
+    ]
+    if out:
+        rows.append(("recording", f"{out}  ({res.messages} messages, "
+                                  f"{out.stat().st_size / 1e6:.2f} MB)"))
+    if res.rejected:
+        rows.append(("rejected inputs", ", ".join(f"{k} {v}" for k, v in res.rejected.items())))
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"{k:<{width}}  {v}")
+    if out:
+        print(f"\nnext: shoal analyze {out} --plots {out.with_suffix('')}-plots")
+    return EXIT_OK

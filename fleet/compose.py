@@ -1,0 +1,77 @@
+"""The one factory: a scenario (and what a command adds to it) -> the roles of a fleet.
+
+Every command asks it: ``shoal sim`` for all roles on a ``MemoryBus``, each live command
+(``shoal netem``, ``agent``, ``record``, ``view``) for its own role on Zenoh. Nobody else
+builds a hears-map, a channel or a node. The roles come in the order a discrete step
+runs them: the medium, the vehicles in scenario order, the recorder, the viewer.
+
+Where a newcomer adds a role: a class with the ``shoal.roles.Role`` methods, in the package
+of its floor (a vehicle-like role in ``agents``, an observer in ``viz``), built here; every
+driver (``fleet.clocks``) then runs it on every kind of clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from agents.vehicle import Vehicle, VehicleNode
+from netem.channel import AcousticChannel
+from netem.node import NetemNode
+from shoal import scenario as sc
+from shoal.clock import s_to_ns
+from shoal.keys import Keys
+from shoal.presence import Presence
+
+
+@dataclass
+class Composition:
+    keys: Keys
+    roles: list = field(default_factory=list)
+    medium: NetemNode | None = None
+    vehicles: list[VehicleNode] = field(default_factory=list)
+    recorder: object | None = None
+    viewer: object | None = None
+
+    @property
+    def presence(self) -> Presence | None:
+        return self.medium.presence if self.medium is not None else None
+
+    def close(self) -> None:
+        """Observers last: the recorder finishes its file with everything the others said."""
+        for role in reversed(self.roles):
+            role.close()
+
+
+def compose(scn: sc.Scenario, bus, *, medium: bool = False, vehicles=(), heard_by=None,
+            recorder=None, viewer=None, lead_ns: int = 0, end_ns: int | None = None,
+            flush_every_s: float = 1.0, log=None) -> Composition:
+    """The roles of ``scn`` on ``bus``.
+
+    ``vehicles``: ids of the scenario's vehicles to run here; ``heard_by``: per id, who
+    should hear it (a vehicle added at run time); ``recorder``: an open
+    ``viz.mcap_io.McapRunWriter``; ``viewer``: a Rerun recording stream; ``lead_ns``:
+    the medium's lookahead (a paced netem); ``end_ns``: vehicles stop stepping there.
+    """
+    keys = Keys(scn.fleet.name)
+    comp = Composition(keys)
+    dt_ns = s_to_ns(scn.clock.dt_s)
+    if medium:
+        channel = AcousticChannel(scn.channel, scn.hears(), scn.seed)
+        comp.medium = NetemNode(channel, bus, keys, scn.hears(), dt_ns=dt_ns, lead_ns=lead_ns)
+        comp.roles.append(comp.medium)
+    by_id = {v.id: v for v in scn.vehicle}
+    for vid in vehicles:
+        node = VehicleNode(Vehicle(by_id[vid], scn), bus, keys, (heard_by or {}).get(vid, ()), end_ns=end_ns)
+        comp.vehicles.append(node)
+        comp.roles.append(node)
+    if recorder is not None:
+        from viz.recorder import RecorderNode
+
+        comp.recorder = RecorderNode(recorder, bus, keys, flush_every_s=flush_every_s)
+        comp.roles.append(comp.recorder)
+    if viewer is not None:
+        from viz.live_view import ViewerNode  # rerun-sdk is an extra: imported only to draw
+
+        comp.viewer = ViewerNode(bus, keys, viewer, scn, log=log)
+        comp.roles.append(comp.viewer)
+    return comp
