@@ -170,7 +170,8 @@ def bench_hop(tmp: Path, quick: bool) -> None:
             def send_tx(i):
                 t = max(0, clock.now_ns())
                 frame = encode_frame(CoordFrame("auv1", i, t, 1.0))
-                bus.publish(keys.tx("auv1"), m.encode(m.AcommsTx(t_ns=t, vehicle_id="auv1", seq=i, frame=frame)))
+                tx = m.AcommsTx(t_ns=t, vehicle_id="auv1", seq=i, frame=frame)
+                bus.publish(keys.tx("auv1"), m.encode(tx))
 
             def send_ping(i):
                 bus.publish("bench/ping", i.to_bytes(4, "big") + b"\0" * 80)

@@ -123,8 +123,8 @@ def main() -> int:
                 f"final error {worst:.4f}, worst pair below 0.1 at {settle:.1f} s, fleet speed "
                 f"{rep['speed']['fleet_mean_gamma_dot_last_fifth']:.5f}")
             late = _late_steps(c.recording)
-            say("pacing late steps (jitter, no effect on results): " + ", ".join(f"{v} {n} of {s} ({100 * n / max(s, 1):.1f} %)"
-                                           for v, (n, s) in sorted(late.items())))
+            say("pacing late steps (jitter, no effect on results): " + ", ".join(
+                f"{v} {n} of {s} ({100 * n / max(s, 1):.1f} %)" for v, (n, s) in sorted(late.items())))
             if rep["run"]["git_revision"] != c.env["SHOAL_GIT_REVISION"]:
                 failures.append(f"recorded git revision {rep['run']['git_revision']!r}, "
                                 f"expected {c.env['SHOAL_GIT_REVISION']!r}")
