@@ -48,11 +48,10 @@ docker-prep: $(STAMP)
 compose-build: docker-prep
 	$(COMPOSE) build
 
-# The demo in containers, recording owned by you: watch http://127.0.0.1:9090
+# The demo in containers (the recording belongs to the owner of ./runs): watch http://127.0.0.1:9090
 compose-up: docker-prep
 	mkdir -p runs
-	SHOAL_UID=$$(id -u) SHOAL_GID=$$(id -g) SHOAL_GIT_REVISION=$$(git rev-parse --short=12 HEAD) \
-	  $(COMPOSE) up --build
+	SHOAL_GIT_REVISION=$$(git rev-parse --short=12 HEAD) $(COMPOSE) up --build
 
 # Build, a short paper run, analyze, assert convergence, down -v (docker/smoke.py).
 compose-smoke: docker-prep

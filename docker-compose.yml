@@ -18,7 +18,11 @@
 #   SHOAL_OPTS      extra options for every process, e.g. "--set clock.duration_s=300"
 #   SHOAL_RUN       recording name (default paper)
 #   SHOAL_WEB_PORT, SHOAL_GRPC_PORT   viewer ports (default 9090, 9876)
-#   SHOAL_UID, SHOAL_GID   owner of the recording (default 1000; `make compose-up` uses yours)
+#   SHOAL_RUNS      the host folder recordings go to (default ./runs); the recording belongs to
+#                   whoever owns that folder (the recorder starts as root, creates the file, gives
+#                   it to the folder's owner and drops root)
+#   SHOAL_READY_TIMEOUT_S  how long netem waits for the recorder, the viewer and the vehicles (120);
+#                   it will not start a run without its recorder
 #   SHOAL_BASE_IMAGE  base of the images (default python:3.11-slim; without a registry,
 #                     docker/base-image.sh builds shoal-base:bookworm)
 
@@ -42,6 +46,8 @@ x-shoal: &shoal
 
 x-vehicle: &vehicle
   <<: *shoal
+  # a vehicle that never hears a clock (netem refused to start, say) gives up and says so
+  entrypoint: ["shoal", "agent", "--clock-timeout-s", "${SHOAL_CLOCK_TIMEOUT_S:-300}"]
   depends_on:
     netem:
       condition: service_healthy
@@ -52,7 +58,8 @@ services:
     <<: *shoal
     command: >-
       netem -s scenarios/${SHOAL_SCENARIO:-paper.toml} --rtf ${SHOAL_RTF:-5} ${SHOAL_OPTS:-}
-      -l tcp/0.0.0.0:7447 --wait-for recorder --wait-for viewer --ready-timeout-s 120 --exit-at-end
+      -l tcp/0.0.0.0:7447 --require recorder --wait-for viewer
+      --ready-timeout-s ${SHOAL_READY_TIMEOUT_S:-120} --exit-at-end
     healthcheck:
       # netem's Zenoh listener accepts TCP: the others can connect (bash, not python: cheap)
       test: ["CMD", "bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/7447"]
@@ -62,13 +69,15 @@ services:
 
   record:
     <<: *shoal
-    user: "${SHOAL_UID:-1000}:${SHOAL_GID:-1000}"
+    # root only to create the file in ./runs, whoever owns it; then the owner's uid (or 1000)
+    user: "0:0"
     command: >-
       record -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-}
       -o /runs/${SHOAL_RUN:-paper}.mcap -e tcp/netem:7447 -l tcp/0.0.0.0:7447 --exit-at-end
+      --as-folder-owner
     volumes:
       - ./scenarios:/app/scenarios:ro
-      - ./runs:/runs
+      - ${SHOAL_RUNS:-./runs}:/runs
     environment:
       SHOAL_GIT_REVISION: ${SHOAL_GIT_REVISION:-unknown}
       SHOAL_OUT: /runs/${SHOAL_RUN:-paper}.mcap
@@ -118,19 +127,19 @@ services:
   auv1:
     <<: *vehicle
     command: >-
-      agent -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --id auv1
+      -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --id auv1
       -e tcp/netem:7447 -l tcp/0.0.0.0:7447
 
   auv2:
     <<: *vehicle
     command: >-
-      agent -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --id auv2
+      -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --id auv2
       -e tcp/netem:7447 -l tcp/0.0.0.0:7447
 
   auv3:
     <<: *vehicle
     command: >-
-      agent -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --id auv3
+      -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --id auv3
       -e tcp/netem:7447 -l tcp/0.0.0.0:7447
 
   # `docker compose run --rm agent --id ID ...`: the arguments follow `shoal agent`
@@ -139,7 +148,8 @@ services:
     <<: *vehicle
     profiles: [extra]
     entrypoint: >-
-      shoal agent -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-}
+      shoal agent --clock-timeout-s ${SHOAL_CLOCK_TIMEOUT_S:-300}
+      -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-}
       -e tcp/netem:7447 -l tcp/0.0.0.0:7447
     command: []
 
@@ -147,11 +157,11 @@ services:
   analyze:
     <<: *shoal
     profiles: [tools]
-    user: "${SHOAL_UID:-1000}:${SHOAL_GID:-1000}"
-    entrypoint: ["shoal", "analyze"]
+    user: "0:0"          # to write figures into ./runs whoever owns it; they go to its owner
+    entrypoint: ["shoal", "analyze", "--as-folder-owner"]
     command: ["/runs/${SHOAL_RUN:-paper}.mcap"]
     volumes:
-      - ./runs:/runs
+      - ${SHOAL_RUNS:-./runs}:/runs
     networks: []
 
 networks:

@@ -1,21 +1,27 @@
-"""Live-fleet timing on this machine (issue: the live fleet).
+"""Live-fleet timing on this machine (issues: the live fleet; one fleet, three clocks).
 
 Prints, each next to a baseline measured in the same run:
 
-1. Delivery lateness (the sim time at which the receiving vehicle first uses a frame
+0. Lockstep (`shoal up --rtf max`) against the in-process run (`shoal sim`) of the same
+   scenario: the paper (1000 s) and the benchmarks' 30-vehicle fleet; wall time of the
+   run itself and of the whole command (process start-up and analysis included).
+1. Paced fidelity: the paper at rising rtf, three runs each, nav and fates compared with
+   `shoal sim` sample by sample: the highest rtf at which all three are equal.
+2. Delivery lateness (the sim time at which the receiving vehicle first uses a frame
    minus its scheduled arrival), p50 / p99, at rtf 1, 10 and 50, beside the VM's own
    scheduling noise (overshoot of a 1 ms sleep, sampled while the fleet runs).
-2. The netem hop: tx -> rx wall latency with zero modelled delay, against a raw Zenoh
+3. The netem hop: tx -> rx wall latency with zero modelled delay, against a raw Zenoh
    relay (a process that republishes what it receives) over the same loopback.
-3. Late steps of 3 vehicles + netem + recorder at rising rtf.
-4. Twenty vehicles at rtf 1: CPU and resident memory per agent, late steps.
+4. Pacing jitter (steps started late; harmless) of 3 vehicles + netem + recorder at rising rtf.
+5. Twenty vehicles at rtf 1: CPU and resident memory per agent, late steps.
 
-Usage: python bench/bench_live.py [--quick]
+Usage: python bench/bench_live.py [--quick] [--only NAME]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import subprocess
 import sys
@@ -29,6 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench.fleets import write_fleet_toml  # noqa: E402
 from fleet.commands.up import free_port  # noqa: E402
 from shoal import messages as m  # noqa: E402
 from shoal.frame import CoordFrame, encode_frame  # noqa: E402
@@ -59,10 +66,90 @@ class SleepNoise(threading.Thread):
         return float(np.percentile(self.samples, q)) if self.samples else float("nan")
 
 
-def up(scenario: Path, rtf: float, duration_s: float, out: Path, sets=()) -> subprocess.CompletedProcess:
+def up(scenario: Path, rtf, duration_s: float, out: Path, sets=()) -> subprocess.CompletedProcess:
     argv = [*CLI, "up", str(scenario), "--rtf", str(rtf), "--duration-s", str(duration_s),
             "--out", str(out), "--no-analyze", "--no-view", *[a for s in sets for a in ("--set", s)]]
-    return subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=600, check=False)
+    return subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=900, check=False)
+
+
+def sim_wall_s(scenario: Path, duration_s: float, out: Path | None = None) -> float:
+    """`shoal sim`'s own wall time for the run (its --json summary), as a fresh process."""
+    argv = [*CLI, "sim", str(scenario), "--duration-s", str(duration_s), "--json", "-q"]
+    argv += ["--out", str(out)] if out else ["--no-record"]
+    res = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT, timeout=900, check=True)
+    return json.loads(res.stdout)["wall_s"]
+
+
+def lockstep_run_s(out: Path) -> float:
+    """The lockstep run's own wall time, from netem's last line."""
+    log = (out.with_suffix(".logs") / "netem.log").read_text()
+    return float(log.split(" windows, ")[1].split(" s of wall time")[0])
+
+
+def samples(path: Path):
+    rec = read_recording(path)
+    nav = sorted((n.vehicle_id, n.t_ns, n) for _, n in rec.of_type(m.Nav))
+    fates = sorted((e.src, e.dst, e.seq, e.fate, e.reason or "", e.t_rx_ns or 0)
+                   for _, e in rec.of_type(m.ChannelEvent))
+    return nav, fates
+
+
+def bench_lockstep(tmp: Path, quick: bool) -> None:
+    print("== 0. lockstep (shoal up --rtf max) against the in-process run (shoal sim) ==")
+    fleet30 = write_fleet_toml(30, tmp / "fleet30.toml")
+    for name, scenario, dur in (("paper, 3 vehicles", PAPER, 1000.0),
+                                ("30 vehicles", fleet30, 200.0 if quick else 1000.0)):
+        ref = tmp / "ref.mcap"
+        sim_rec = sim_wall_s(scenario, dur, ref)
+        sim_bare = sim_wall_s(scenario, dur)
+        out = tmp / "lockstep.mcap"
+        t0 = time.perf_counter()
+        proc = up(scenario, "max", dur, out)
+        whole = time.perf_counter() - t0
+        if proc.returncode != 0:
+            print(f"  {name}: shoal up --rtf max failed: {proc.stderr[-500:]}")
+            continue
+        run_s = lockstep_run_s(out)
+        equal = samples(out) == samples(ref)
+        print(f"  {name}, {dur:g} s: shoal sim --no-record {sim_bare:6.2f} s (recording: {sim_rec:.2f} s) | "
+              f"lockstep run {run_s:6.2f} s = {run_s / sim_bare:.2f}x the in-process run "
+              f"({run_s / sim_rec:.2f}x with recording); the whole `shoal up` {whole:.1f} s | "
+              f"nav and fates equal to sim: {equal}")
+
+
+def bench_paced_fidelity(tmp: Path, quick: bool) -> None:
+    print("\n== 1. paced: nav and fates equal to shoal sim (the paper, 1000 s, three runs each) ==")
+    ref = tmp / "ref.mcap"
+    sim_wall_s(PAPER, 1000.0, ref)
+    want = samples(ref)
+    best = None
+    for rtf in ((100, 400) if quick else (100, 200, 400, 600, 800)):
+        results = []
+        for i in range(1 if quick else 3):
+            out = tmp / f"paced{rtf}-{i}.mcap"
+            proc = up(PAPER, rtf, 1000.0, out)
+            if proc.returncode != 0:
+                results.append(f"failed ({proc.stderr[-200:]})")
+                continue
+            nav, fates = samples(out)
+            nav_diff = sum(1 for a, b in zip(nav, want[0], strict=False) if a != b)
+            nav_diff += abs(len(nav) - len(want[0]))
+            stats = [s for _, s in read_recording(out).of_type(m.Stats) if s.final]
+            late = sum(s.counters.get("frames_used_late", 0) for s in stats)
+            jitter = sum(s.counters.get("pacing_late_steps", 0) for s in stats)
+            steps = sum(s.counters.get("steps", 0) for s in stats)
+            same_fates = fates == want[1]
+            results.append((nav_diff == 0 and same_fates, nav_diff, same_fates, late, jitter, steps))
+        ok = all(isinstance(r, tuple) and r[0] for r in results)
+        if ok:
+            best = rtf
+        for r in results:
+            if isinstance(r, str):
+                print(f"  rtf {rtf:>4}: {r}")
+            else:
+                print(f"  rtf {rtf:>4}: equal {r[0]} (nav samples differing {r[1]}, fates equal {r[2]}); "
+                      f"frames used late {r[3]}; pacing jitter {r[4]} of {r[5]} steps")
+    print(f"  highest rtf with every run equal to shoal sim: {best}")
 
 
 def agent_stats(out: Path) -> list[m.Stats]:
@@ -80,7 +167,7 @@ def lateness_and_late_steps(out: Path) -> tuple[np.ndarray, int, int]:
 
 
 def bench_lateness(tmp: Path, quick: bool) -> None:
-    print("== 1. delivery lateness (sim time a frame is first used - its arrival time) ==")
+    print("\n== 2. delivery lateness (sim time a frame is first used - its arrival time) ==")
     for rtf, dur in ((1, 20 if quick else 60), (10, 60 if quick else 200), (50, 200 if quick else 600)):
         noise = SleepNoise()
         noise.start()
@@ -106,7 +193,7 @@ def _percentiles(xs: list[float]) -> str:
 
 
 def bench_hop(tmp: Path, quick: bool) -> None:
-    print("\n== 2. the netem hop (zero modelled delay) against a raw Zenoh relay ==")
+    print("\n== 3. the netem hop (zero modelled delay) against a raw Zenoh relay ==")
     n = 200 if quick else 1000
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -193,7 +280,7 @@ def bench_hop(tmp: Path, quick: bool) -> None:
 
 
 def bench_rtf(tmp: Path, quick: bool) -> None:
-    print("\n== 3. late steps, 3 vehicles + netem + recorder ==")
+    print("\n== 4. pacing jitter (steps started late; harmless), 3 vehicles + netem + recorder ==")
     for rtf in ((50, 100) if quick else (25, 50, 75, 100, 150)):
         out = tmp / f"rtf{rtf}.mcap"
         proc = up(PAPER, rtf, 5.0 * rtf if not quick else 2.0 * rtf, out)
@@ -227,7 +314,7 @@ def _proc_cpu_rss(pid: int) -> tuple[float, int]:
 
 
 def bench_twenty(tmp: Path, quick: bool) -> None:
-    print("\n== 4. twenty vehicles at rtf 1 ==")
+    print("\n== 5. twenty vehicles at rtf 1 ==")
     scn = tmp / "twenty.toml"
     twenty_vehicle_scenario(scn)
     dur = 15.0 if quick else 40.0
@@ -267,11 +354,12 @@ def bench_twenty(tmp: Path, quick: bool) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--only", choices=("lateness", "hop", "rtf", "twenty"))
+    ap.add_argument("--only", choices=("lockstep", "fidelity", "lateness", "hop", "rtf", "twenty"))
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
-        for name, fn in (("lateness", bench_lateness), ("hop", bench_hop), ("rtf", bench_rtf),
+        for name, fn in (("lockstep", bench_lockstep), ("fidelity", bench_paced_fidelity),
+                         ("lateness", bench_lateness), ("hop", bench_hop), ("rtf", bench_rtf),
                          ("twenty", bench_twenty)):
             if args.only in (None, name):
                 fn(t, args.quick)

@@ -14,7 +14,6 @@ Usage: python bench/bench_sim.py [--quick]
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import tempfile
 import time
@@ -26,6 +25,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from agents import dynamics as D  # noqa: E402
+from bench.fleets import fleet_vehicles  # noqa: E402
 from bench.naive import make_params, naive_euler_step, naive_rk4_step  # noqa: E402
 from fleet.runner import run  # noqa: E402
 from shoal import scenario as sc  # noqa: E402
@@ -63,19 +63,9 @@ def bench_step(n: int) -> dict:
 
 
 def fleet_scenario(n: int, duration_s: float) -> sc.Scenario:
-    """n vehicles on the paper's helix, stacked 5 m apart, a line topology."""
+    """n vehicles on the paper's helix, stacked 5 m apart, a line topology (bench/fleets.py)."""
     raw = sc.load_raw(PAPER)
-    phi, T = -3 * math.pi / 4, 400.0
-    vehicles = []
-    for i in range(n):
-        x, y = 5.0, -10.0 - 5.0 * (i % 3)
-        vehicles.append({
-            "id": f"v{i}", "model": "remus100", "path": "helix",
-            "path_offset_m": [0.0, 0.0, -5.0 * i], "start_position_m": [x, y, -5.0 * i + 5.0],
-            "gamma0": (math.atan2(y, x) - phi) * T / (2 * math.pi),
-            "hears": [f"v{j}" for j in (i - 1, i + 1) if 0 <= j < n],
-        })
-    raw["vehicle"] = vehicles
+    raw["vehicle"] = fleet_vehicles(n)
     return sc.from_raw(raw, [f"clock.duration_s={duration_s}"])
 
 

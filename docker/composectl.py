@@ -70,7 +70,8 @@ class Compose:
     """One compose project of the fleet: ``up``, ``run``, ``logs``, ``down``."""
 
     def __init__(self, project: str, *, rtf: float = 50, opts: str = "", run: str | None = None,
-                 base_image: str | None = None, root: Path = ROOT) -> None:
+                 base_image: str | None = None, root: Path = ROOT, runs: Path | None = None,
+                 env: dict[str, str] | None = None) -> None:
         cmd = compose_command()
         if cmd is None:
             raise RuntimeError("no compose CLI (docker compose or docker-compose) on this machine")
@@ -82,16 +83,19 @@ class Compose:
             "COMPOSE_PROJECT_NAME": project,
             "SHOAL_RTF": repr(rtf), "SHOAL_OPTS": opts, "SHOAL_RUN": self.run_name,
             "SHOAL_WEB_PORT": str(self.web_port), "SHOAL_GRPC_PORT": str(self.grpc_port),
-            "SHOAL_UID": str(os.getuid()), "SHOAL_GID": str(os.getgid()),
             "SHOAL_BASE_IMAGE": base_image or os.environ.get("SHOAL_BASE_IMAGE", LOCAL_BASE),
             "SHOAL_GIT_REVISION": git_revision(root),
+            **(env or {}),
         }
+        self.runs = runs or root / "runs"
+        if runs is not None:
+            self.env["SHOAL_RUNS"] = str(runs)
         self._ids: dict[str, str] = {}
-        (root / "runs").mkdir(exist_ok=True)
+        self.runs.mkdir(exist_ok=True)
 
     @property
     def recording(self) -> Path:
-        return self.root / "runs" / f"{self.run_name}.mcap"
+        return self.runs / f"{self.run_name}.mcap"
 
     @property
     def network(self) -> str:

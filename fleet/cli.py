@@ -14,6 +14,7 @@ says what was wrong; no traceback).
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import signal
 import sys
 
@@ -49,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     # SIGTERM ends a run like Ctrl-C: the runner's finally closes the recording.
     signal.signal(signal.SIGTERM, _raise_interrupt)
+    # `kill -USR1 <pid>` prints every thread's stack to stderr (a stuck process explains itself)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         return args.func(args)
     except InputError as exc:

@@ -172,6 +172,39 @@ def open_recording(out, scn: sc.Scenario, scenario_toml: str, tool: str, **extra
         "fleet": scn.fleet.name, "law": scn.coordination.law, "tool": tool, **extra})
 
 
+UNPRIVILEGED = (1000, 1000)     # the image's own user (Dockerfile: useradd --uid 1000 shoal)
+
+
+def become_folder_owner(folder: Path, files=(), log=None) -> None:
+    """Started as root (``--as-folder-owner``, a container): give ``files`` (open file
+    objects) to the owner of ``folder`` and go on as that user, or as the image's
+    unprivileged user when root owns the folder (the open files stay writable).
+
+    So ``docker compose up`` writes ``./runs/RUN.mcap`` as whoever owns ``./runs``: root on a
+    fresh clone made by root, the user otherwise, and no process keeps root."""
+    if os.geteuid() != 0:
+        return
+    st = folder.stat()
+    for fh in files:
+        os.fchown(fh.fileno(), st.st_uid, st.st_gid)
+    uid, gid = (st.st_uid, st.st_gid) if st.st_uid != 0 else UNPRIVILEGED
+    os.setgroups([])
+    os.setgid(gid)
+    os.setuid(uid)
+    if log:
+        log(f"{', '.join(str(Path(f.name)) for f in files) or str(folder)}: owned by uid {st.st_uid} "
+            f"(the owner of {folder}); running as uid {uid}, gid {gid}")
+
+
+def give_to_folder_owner(folder: Path, paths) -> None:
+    """Started as root: give files already written to the owner of ``folder``."""
+    if os.geteuid() != 0:
+        return
+    st = folder.stat()
+    for path in paths:
+        os.chown(path, st.st_uid, st.st_gid)
+
+
 def writable_file(path: Path):
     """Create ``path`` (and its folder) for writing, or an ``InputError`` that says why not."""
     try:

@@ -241,9 +241,44 @@ def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
         },
         "path": {"after_s": after_s, "vehicles": path_report},
         "channel": channel,
+        "live": _live(rec),
         "rejected_in_file": dict(rec.rejected),
     }
     return Analysis(scn, series, grid, pairs, report)
+
+
+FIDELITY = {   # counter -> what it means; any of them above zero changed a result
+    "frames_used_late": "frames used after their arrival time",
+    "released_late": "deliveries released after their arrival time",
+    "submitted_late": "fates decided before a frame that could change them had come",
+}
+
+
+def _live(rec: Recording) -> dict | None:
+    """A live run's clock and health from its processes' last ``Stats`` (None: in process).
+
+    Pacing jitter (steps that started late on the wall clock) is kept apart from fidelity
+    defects: a late step still runs at its own simulation time and changes nothing; a
+    defect (see ``FIDELITY``) means the live run may differ from ``shoal sim``."""
+    last: dict[str, m.Stats] = {}
+    for _, st in rec.of_type(m.Stats):
+        if st.id not in last or st.final or not last[st.id].final:
+            last[st.id] = st
+    if not last:
+        return None
+    windows = [w for _, w in rec.of_type(m.Window) if not w.final]
+    total = lambda name: sum(st.counters.get(name, 0) for st in last.values())  # noqa: E731
+    out = {
+        "clock": "lockstep" if windows else "paced",
+        "processes": sorted(last),
+        "steps": total("steps"),
+        "pacing_late_steps": total("pacing_late_steps"),
+        "fidelity_defects": {k: total(k) for k in FIDELITY},
+    }
+    if windows:
+        out["windows"] = len(windows)
+        out["window_max_s"] = _r(max(w.t1_ns - w.t0_ns for w in windows) * 1e-9, 3)
+    return out
 
 
 def _by_range(ranged: list[tuple[float, bool]], bins: int = 8) -> list[dict]:
@@ -317,6 +352,19 @@ def format_report(rep: dict) -> str:
             drops = ", ".join(f"{k} {v}" for k, v in sorted(lk["dropped"].items())) or "-"
             lines.append(f"  {name:<16} {lk['fates']:6d} {lk['delivered']:10d} "
                          f"{lk['delivery_ratio']:6} {drops}")
+    live = rep.get("live")
+    if live:
+        defects = live["fidelity_defects"]
+        head = f"live run ({live['clock']}"
+        if live["clock"] == "lockstep":
+            head += f", {live['windows']} windows of up to {live['window_max_s']} s"
+        head += ")"
+        bad = ", ".join(f"{n} {FIDELITY[k]}" for k, n in defects.items() if n)
+        lines += ["", f"{head}: fidelity defects: " + (bad + " (the run may differ from `shoal sim`)" if bad
+                                                         else "none (every frame used at its arrival time)")]
+        if live["clock"] == "paced":
+            lines.append(f"  pacing jitter: {live['pacing_late_steps']} of {live['steps']} steps started "
+                         "late on the wall clock (harmless: each step runs at its own simulation time)")
     if rep["rejected_in_file"]:
         lines.append(f"rejected payloads kept raw in the file: {rep['rejected_in_file']}")
     return "\n".join(lines)

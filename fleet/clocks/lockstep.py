@@ -192,6 +192,7 @@ class LockstepCoordinator:
             out.why = "signal"
             return out
         self.t_ns = t = start
+        began = time.monotonic()
         self.log(f"netem: lockstep clock, windows of up to {self.window_ns * 1e-9:g} s of simulation "
                  f"time: {self.why}")
         served = serve_clock(self.bus, self.keys, lambda: m.ClockInfo(
@@ -211,7 +212,10 @@ class LockstepCoordinator:
                     publish(self.keys.window, m.encode(m.Window(
                         seq=seq, t0_ns=t, t1_ns=t, members=members, observers=observers,
                         sent=self.bus.take_sent(skip=skip), final=True)))
-                    self.log(f"netem: the run ended at t = {t * 1e-9:g} s after {self.windows} windows")
+                    wall = time.monotonic() - began
+                    speed = (t - start) * 1e-9 / max(wall, 1e-9)
+                    self.log(f"netem: the run ended at t = {t * 1e-9:g} s after {self.windows} windows, "
+                             f"{wall:.2f} s of wall time ({speed:.0f}x real time)")
                     self._wait(stop, reports, [], t, observers, t, final=True)
                     out.why = "end"
                     break
@@ -261,8 +265,12 @@ class LockstepParticipant:
     def _ids(self) -> list[tuple[str, str]]:
         return [(r.kind, r.id) for r in (*self.stepped, *self.observers)]
 
-    def _report(self, t_ns: int, seq: int, final: bool = False) -> None:
+    def _report(self, t_ns: int, seq: int, final: bool = False, hello: bool = False) -> None:
         sent = self.bus.take_sent(skip=self.keys.is_lockstep)
+        if hello:
+            # whoever hears a hello counts from here: what this process published while it
+            # waited (re-announcements, stats) went out while no netem may have listened
+            sent = {}
         for kind, ident in self._ids():
             self.bus.publish(self.keys.done(ident), m.encode(m.Done(
                 t_ns=t_ns, seq=seq, role=kind, id=ident, sent=sent, final=final)))
@@ -310,7 +318,7 @@ class LockstepParticipant:
                     said_hello = time.monotonic()
                 elif self._ids() and time.monotonic() - said_hello >= HELLO_EVERY_S:
                     # hello: to a netem that does not know us yet (a join, a restarted netem)
-                    self._report(self.reached if self.started else 0, 0)
+                    self._report(self.reached if self.started else 0, 0, hello=True)
                     said_hello = time.monotonic()
                 for g in grants:
                     if g.t1_ns <= last_t1 and not g.final:

@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from fleet.common import EXIT_OK, InputError, float_arg
+from fleet.common import EXIT_OK, InputError, float_arg, give_to_folder_owner
 from shoal import scenario as sc
 
 
@@ -24,6 +24,9 @@ def register(sub) -> None:
     a.add_argument("--plots", metavar="DIR", help="write fig1/fig2/fig3 PNGs into DIR")
     a.add_argument("--after-s", type=float_arg(strictly_positive=False), default=300.0, metavar="S",
                    help="path errors are reported as maxima over t >= S (default 300)")
+    a.add_argument("--as-folder-owner", action="store_true",
+                   help="started as root (a container): give the figures to the owner of the folder they "
+                   "are written into")
     a.set_defaults(func=run)
 
 
@@ -47,6 +50,9 @@ def run(args) -> int:
         from viz.plots import write_figures
 
         files = write_figures(an, args.plots)
+        if args.as_folder_owner:
+            plots = Path(args.plots)
+            give_to_folder_owner(plots.resolve().parent, [plots, *files])
         print(("" if args.quiet else "\n") + "figures: " + ", ".join(str(f) for f in files),
               file=sys.stderr if args.json else sys.stdout)
     return EXIT_OK

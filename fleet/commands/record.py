@@ -10,6 +10,7 @@ from fleet.common import (
     EXIT_OK,
     add_scenario_args,
     add_zenoh_args,
+    become_folder_owner,
     float_arg,
     live_session,
     load_scenario,
@@ -33,6 +34,9 @@ def register(sub) -> None:
     r.add_argument("--scenario", "-s", required=True, metavar="SCENARIO")
     r.add_argument("--out", "-o", required=True, metavar="RUN.mcap")
     r.add_argument("--flush-every-s", type=float_arg(strictly_positive=True), default=1.0, metavar="S")
+    r.add_argument("--as-folder-owner", action="store_true",
+                   help="started as root (a container): give the file to the owner of its folder and drop "
+                   "root (to that user, or to uid 1000 when root owns the folder)")
     r.add_argument("--exit-at-end", action="store_true",
                    help="paced: finish the file and exit once the fleet clock is past clock.duration_s "
                    "(plus 2 s of wall time for the final stats); default: record until stopped. A lockstep "
@@ -48,6 +52,8 @@ def run(args) -> int:
         return print_config(scn)
     out = Path(args.out)
     fh = writable_file(out)
+    if args.as_folder_owner:
+        become_folder_owner(out.parent, [fh], log)
     try:
         with live_session(args) as (bus, stop):
             writer = open_recording(fh, scn, text, "shoal record")

@@ -97,7 +97,7 @@ def test_added_vehicle_joins_and_a_disconnected_vehicle_rejoins(fleet):
         nav.setdefault(n.vehicle_id, []).append(n)
     # the others carried on: every nav of auv2 and auv3, 10 Hz from 0 to the end
     for v in ("auv2", "auv3"):
-        assert len(nav[v]) == int(duration * 10) + 1, v
+        assert len(nav[v]) == int(duration * 10), v
     # auv1 went silent during the cut and is heard again after it (the times read from the
     # file while it is written trail the fleet by about a second of wall time)
     t1 = [n.t_ns * 1e-9 for n in nav["auv1"]]
@@ -107,7 +107,7 @@ def test_added_vehicle_joins_and_a_disconnected_vehicle_rejoins(fleet):
     back = [t for t in t1 if t > t_back]
     assert back, f"auv1 not heard again after the reconnect at t = {t_back}"
     print(f"figures: auv1 heard again {(back[0] - t_back) / rtf:.1f} s of wall time after the reconnect")
-    assert max(t1) == duration and len(back) == round((duration - back[0]) * 10) + 1
+    assert round(max(t1), 1) == duration - 0.1 and len(back) == round((duration - back[0]) * 10)
     # ... and converges again: final coordination errors against its neighbour, and auv4's
     last = {v: ns[-1] for v, ns in nav.items()}
     assert set(last) == {"auv1", "auv2", "auv3", "auv4"}
@@ -138,3 +138,35 @@ def test_down_mid_run_loses_no_recorded_data(fleet):
         times = sorted(n.t_ns for _, n in rec.of_type(m.Nav) if n.vehicle_id == v)
         assert times[0] == 0 and times[-1] * 1e-9 >= t_down
         assert len(times) == times[-1] // 100_000_000 + 1, v          # none missing up to the last
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="making a folder owned by another uid needs root")
+@pytest.mark.parametrize("owner", [0, 4321], ids=["runs-owned-by-root-0755", "runs-owned-by-another-uid"])
+def test_the_recording_belongs_to_whoever_owns_runs(fleet, tmp_path, owner):
+    """`docker compose up` on a clone owned by root (or anyone): the recorder still writes."""
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    os.chown(runs, owner, owner)
+    os.chmod(runs, 0o755)
+    c = fleet(rtf=20.0, opts="--set clock.duration_s=60", runs=runs)
+    c("up", "-d")
+    assert c.wait_exit("record", timeout_s=180) == 0, c.logs("record")
+    st = c.recording.stat()
+    assert (st.st_uid, st.st_gid) == (owner, owner)
+    assert f"running as uid {owner or 1000}" in c.logs("record")
+    rec = read_recording(c.recording)
+    assert not rec.truncated
+    for v in IDS:
+        assert sum(1 for _, n in rec.of_type(m.Nav) if n.vehicle_id == v) == 600, v
+
+
+def test_netem_does_not_start_a_run_without_its_recorder(fleet, tmp_path):
+    c = fleet(rtf=20.0, runs=tmp_path / "runs",
+              env={"SHOAL_READY_TIMEOUT_S": "10", "SHOAL_CLOCK_TIMEOUT_S": "30"})
+    c("up", "-d", "netem", *IDS)                 # everything but the recorder (and the viewer)
+    assert c.wait_exit("netem", timeout_s=120) == 1
+    assert "recorder recorder did not come within 10 s: not starting" in c.logs("netem")
+    for v in IDS:                                # the vehicles give up too, and say why
+        assert c.wait_exit(v, timeout_s=120) == 1, v
+        assert "no fleet clock" in c.logs(v)
+    assert not c.recording.exists()

@@ -43,7 +43,7 @@ def wait_for_line(proc: subprocess.Popen, log: Path, needle: str, timeout_s: flo
 
 
 class LiveFleet:
-    def __init__(self, tmp: Path, *, rtf: float, sets: list[str] = (), fleet: str = "paper",
+    def __init__(self, tmp: Path, *, rtf: float | str, sets: list[str] = (), fleet: str = "paper",
                  endpoint: str | None = None, scenario: Path = PAPER) -> None:
         self.tmp, self.rtf, self.scenario = tmp, rtf, scenario
         self.sets = [a for s in sets for a in ("--set", s)]
@@ -70,7 +70,8 @@ class LiveFleet:
         return p
 
     def start_netem(self, *extra: str) -> subprocess.Popen:
-        return self.spawn("netem", ["netem", "-s", str(self.scenario), "--rtf", repr(self.rtf),
+        rtf = self.rtf if isinstance(self.rtf, str) else repr(self.rtf)
+        return self.spawn("netem", ["netem", "-s", str(self.scenario), "--rtf", rtf,
                                     "-l", self.endpoint, *self.sets, *extra])
 
     def start_recorder(self, out: Path) -> subprocess.Popen:

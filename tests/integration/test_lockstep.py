@@ -1,0 +1,162 @@
+"""The lockstep clock (`--rtf max`): real processes, as fast as the slowest, equal to `shoal sim`."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from fleet.commands.up import free_port
+from fleet.runner import run
+from shoal import messages as m
+from shoal import scenario as sc
+from tests.integration.fleetproc import PAPER, ROOT
+from viz.mcap_io import read_recording
+
+IDS = ("auv1", "auv2", "auv3")
+ACOUSTIC = ROOT / "scenarios" / "acoustic.toml"
+
+
+def nav_samples(rec):
+    return sorted((n.vehicle_id, n.t_ns, n) for _, n in rec.of_type(m.Nav))
+
+
+def fates(rec):
+    """Every fate with everything the channel decided about it."""
+    return sorted((e.src, e.dst, e.seq, e.fate, e.reason or "", e.t_ns, e.t_rx_ns or 0, e.range_m or 0.0,
+                   e.snr_db or 0.0) for _, e in rec.of_type(m.ChannelEvent))
+
+
+def up_max(tmp_path, scenario, *sets, timeout=300):
+    out = tmp_path / "up.mcap"
+    proc = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "up", str(scenario), "--rtf", "max", "--out", str(out),
+         "--no-view", "--no-analyze", *[a for s in sets for a in ("--set", s)]],
+        capture_output=True, text=True, timeout=timeout, cwd=ROOT, check=False)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, (tmp_path / "up.logs" / "netem.log").read_text()
+
+
+def sim(tmp_path, scenario, *sets):
+    out = tmp_path / "sim.mcap"
+    run(sc.load(scenario, list(sets)), out)
+    return read_recording(out)
+
+
+@pytest.mark.parametrize("scenario", [PAPER, ACOUSTIC], ids=["paper", "acoustic"])
+def test_lockstep_fleet_decides_every_fate_and_nav_sample_as_shoal_sim(tmp_path, scenario):
+    out, netem_log = up_max(tmp_path, scenario)
+    live, ref = read_recording(out), sim(tmp_path, scenario)
+    assert not live.truncated
+    assert len(nav_samples(ref)) == 3 * 10_000
+    assert nav_samples(live) == nav_samples(ref)         # every field of every sample, bit for bit
+    assert fates(live) and fates(live) == fates(ref)
+    windows = [w for _, w in live.of_type(m.Window)]
+    assert windows[-1].final and windows[-1].t0_ns == 1000 * 10**9
+    assert all(a.t1_ns == b.t0_ns for a, b in zip(windows, windows[1:-1], strict=False))   # no gap
+    assert "lockstep clock, windows of up to" in netem_log
+    finals = {s.id: s for _, s in live.of_type(m.Stats) if s.final}
+    assert all(finals[v].counters["frames_used_late"] == 0 for v in IDS)
+    assert finals["netem"].counters["submitted_late"] == finals["netem"].counters["released_late"] == 0
+    if scenario == PAPER:                                  # 5 s latency, ideal modem: 5 s windows
+        assert "windows of up to 5 s" in netem_log and len(windows) == 201
+    else:                                                  # 0.5 s + 0.7 s, cut at pending deliveries
+        assert "windows of up to 1.2 s" in netem_log and "half-duplex" in netem_log
+        assert max(w.t1_ns - w.t0_ns for w in windows) == 1_200_000_000
+
+
+def test_a_channel_with_no_delay_runs_one_step_windows_and_says_so(tmp_path):
+    sets = ("channel.latency_s=0", "clock.duration_s=20")
+    out, netem_log = up_max(tmp_path, PAPER, *sets)
+    assert "smallest delay is zero" in netem_log and "one-step windows" in netem_log
+    live, ref = read_recording(out), sim(tmp_path, PAPER, *sets)
+    windows = [w for _, w in live.of_type(m.Window) if not w.final]
+    assert len(windows) == 400 and {w.t1_ns - w.t0_ns for w in windows} == {50_000_000}
+    assert nav_samples(live) == nav_samples(ref) and fates(live) == fates(ref)
+
+
+def test_a_vehicle_killed_in_lockstep_is_let_go_and_the_others_finish(live, tmp_path):
+    out = tmp_path / "run.mcap"
+    f = live(rtf="max", sets=["clock.duration_s=4000"])
+    f.start_netem("--wait-for", "recorder", "--lease-s", "30")
+    f.start_recorder(out)
+    for v in IDS:
+        f.start_agent(v)
+    f.watch()
+    f.wait_for(lambda: f.t_s("auv3") >= 500, 60, "the fleet to reach t = 500 s")
+    f.procs["auv3"].send_signal(signal.SIGKILL)
+    for v in ("auv1", "auv2"):
+        assert f.procs[v].wait(timeout=120) == 0, f.log(v)
+    assert f.procs["netem"].wait(timeout=60) == 0, f.log("netem")
+    assert f.procs["record"].wait(timeout=60) == 0, f.log("record")
+    assert "no answer within" not in f.log("netem")       # let go when its token went, not by the lease
+    rec = read_recording(out)
+    assert any(e.vehicle_id == "auv3" and e.change == "lost" for _, e in rec.of_type(m.Membership))
+    last = {v: max(n.t_ns for _, n in rec.of_type(m.Nav) if n.vehicle_id == v) for v in IDS}
+    assert last["auv1"] == last["auv2"] == 3999_900_000_000 and last["auv3"] < 3000 * 10**9
+
+
+def test_a_vehicle_joins_a_lockstep_fleet_at_a_window_and_converges(live, tmp_path):
+    out = tmp_path / "run.mcap"
+    f = live(rtf="max", sets=["clock.duration_s=20000"])
+    f.start_netem("--wait-for", "recorder")
+    f.start_recorder(out)
+    for v in IDS:
+        f.start_agent(v)
+    f.watch()
+    f.wait_for(lambda: f.t_s("auv1") >= 300, 60, "the fleet to reach t = 300 s")
+    f.start_agent("auv4", "--path", "helix", "--path-offset", "0,0,5", "--start", "5,-25,10",
+                  "--gamma0", "60", "--hears", "auv3", "--heard-by", "auv3")
+    f.wait_for(lambda: "auv4" in f.nav, 60, "auv4 to step")
+    for v in (*IDS, "auv4"):
+        assert f.procs[v].wait(timeout=300) == 0, f.log(v)
+    f.stop("netem")
+    f.stop("record")
+    rec = read_recording(out)
+    starts = {w.t0_ns for _, w in rec.of_type(m.Window)}
+    first4 = min(n.t_ns for _, n in rec.of_type(m.Nav) if n.vehicle_id == "auv4")
+    assert first4 >= 300 * 10**9 and first4 in starts         # it entered at the start of a window
+    last = {n.vehicle_id: n for _, n in sorted(rec.of_type(m.Nav), key=lambda x: x[1].t_ns)}
+    assert abs(last["auv4"].gamma - last["auv3"].gamma) < 0.1    # and converged with its neighbour
+    assert abs(last["auv1"].gamma - last["auv3"].gamma) < 0.1
+
+
+def test_a_restarted_netem_finds_the_lockstep_clock_and_window(live, tmp_path):
+    out = tmp_path / "run.mcap"
+    f = live(rtf="max", sets=["clock.duration_s=20000"])
+    f.start_netem("--wait-for", "recorder")
+    f.start_recorder(out)
+    for v in IDS:
+        f.start_agent(v)
+    f.watch()
+    f.wait_for(lambda: f.t_s("auv1") >= 300, 60, "the fleet to reach t = 300 s")
+    assert f.stop("netem") == 0
+    f.wait_for(lambda: len({f.t_s(v) for v in IDS}) == 1, 10, "the fleet to wait at one window's end")
+    stopped_at = f.t_s("auv1")
+    f.start_netem()
+    f.wait_for(lambda: "joined the lockstep clock" in f.log("netem"), 30, "netem to find the clock")
+    f.wait_for(lambda: all(f.t_s(v) >= stopped_at + 500 for v in IDS), 60, "the fleet to go on")
+    resumed = float(f.log("netem").split("joined the lockstep clock at t = ")[1].split(" s")[0])
+    assert abs(resumed - stopped_at) < 10                        # where the fleet was, not at 0
+    for v in IDS:
+        f.stop(v)
+    f.stop("record")
+    rec = read_recording(out)
+    for v in IDS:                 # no step lost or repeated across the restart: nav every 0.1 s
+        times = sorted(n.t_ns for _, n in rec.of_type(m.Nav) if n.vehicle_id == v)
+        assert times == list(range(0, times[-1] + 1, 100_000_000)), v
+
+
+def test_bad_clock_values_exit_2_with_one_line():
+    netem = ["netem", "-s", str(PAPER), "-l", f"tcp/127.0.0.1:{free_port()}"]
+    for argv, needle in ((["up", str(PAPER), "--rtf", "0"], "--rtf"),
+                         (["up", str(PAPER), "--rtf", "1e308"], "--rtf"),
+                         ([*netem, "--rtf", "lockstep"], "'max'"),
+                         ([*netem, "--rtf", "max", "--lease-s", "0"], "--lease-s"),
+                         (["up", str(PAPER), "--web-port", "70000"], "--web-port")):
+        proc = subprocess.run([sys.executable, "-m", "fleet.cli", *argv], capture_output=True, text=True,
+                              timeout=30, cwd=ROOT, check=False)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and len(lines) == 1 and needle in lines[0], (argv, proc.stderr)
