@@ -30,6 +30,7 @@ from shoal.pacing import PacedClock
 
 MAX_SLEEP_S = 0.25
 CATCH_UP_BATCH = 200       # steps run back to back before the loop looks at input again
+DRAIN_S = 1.0              # the owner takes late frames this long after the end
 
 
 class PacedDriver:
@@ -69,6 +70,15 @@ class PacedDriver:
         if self.exit_at_end:
             return time.time_ns() >= self.clock.wall_ns_at(self.end_ns) + int(self.end_grace_s * 1e9)
         return False
+
+    def _drain(self, stop: threading.Event, now: int) -> None:
+        """The owner, at the end: take the frames still on their way (the last steps' frames
+        reach netem a few ms of wall time after the clock passed the end) for ``DRAIN_S``."""
+        until = time.monotonic() + DRAIN_S
+        while not stop.is_set() and time.monotonic() < until:
+            self.bus.wake.clear()
+            tick_event_roles(self.roles, now)
+            self.bus.wake.wait(0.05)
 
     def run(self, stop: threading.Event) -> Outcome:
         clock, wake = self.clock, self.bus.wake
@@ -117,6 +127,8 @@ class PacedDriver:
                     wake.wait(next_s)
             else:
                 out.why = "signal"
+            if out.why == "end" and self.owner:
+                self._drain(stop, now)
             tick_event_roles(self.roles, max(now, 0))
             self.reporter.beat(max(now, 0) if self.end_ns is None else min(max(now, 0), self.end_ns),
                                self._extra, final=True)
