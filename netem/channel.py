@@ -40,7 +40,7 @@ from netem import physics
 from shoal import messages as m
 from shoal.clock import s_to_ns
 from shoal.modems import tdma_slot_s
-from shoal.rng import name_key, stream_base, uniform2_at, uniform2_vec, uniform_at, uniform_vec
+from shoal.rng import name_key, stream_base, uniform2_at, uniform_at
 from shoal.scenario import ChannelCfg
 
 Vec3 = tuple[float, float, float]
@@ -151,8 +151,6 @@ class AcousticChannel:
         self._ir_m = cfg.interference_range_m
         self._c_const = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else None
         self._c_cache: dict[int, float] = {}
-        # numpy only pays when there is per-receiver physics to vectorise
-        self._vector_pays = cfg.snr is not None or cfg.burst is not None or cfg.bernoulli.p > 0
 
     def set_topology(self, hears: dict[str, list[str]]) -> None:
         """``hears[dst]`` lists the senders ``dst`` receives from."""
@@ -276,11 +274,7 @@ class AcousticChannel:
         if self._tdma and t_start > t_tx_ns:
             self._waiting[src] = (t_start, waiting)
         nbytes = md.header_bytes + len(frame)
-        if (self._vector_pays and positions and src_pos is not None and len(receivers) >= self.VECTOR_MIN
-                and all(d in positions for d in receivers)):
-            cols = self._physics_vec(src, receivers, src_pos, positions, seq, t_start, nbytes)
-        else:
-            cols = self._physics_scalar(src, receivers, src_pos, positions, seq, t_start, nbytes)
+        cols = self._physics_scalar(src, receivers, src_pos, positions, seq, t_start, nbytes)
         needs_check, energy, queue, dropped = self._needs_arrival_check, self._energy, self._queue, \
             self.stats.dropped
         latency_ns, order = self.latency_ns, self._order
@@ -308,8 +302,6 @@ class AcousticChannel:
             order += 1
         self._order = order
         return events
-
-    VECTOR_MIN = 8   # receivers from which numpy beats the per-receiver loop (measured)
 
     def _physics_scalar(self, src, receivers, src_pos, positions, seq, t_start, nbytes):
         """Per receiver: range, a drop that leaves no signal (out of range, outage), level,
@@ -360,79 +352,6 @@ class AcousticChannel:
             reasons.append(reason)
             travels.append(travel_s)
         return out
-
-    def _physics_vec(self, src, receivers, src_pos, positions, seq, t_start, nbytes):
-        """``_physics_scalar`` for many receivers at once, with numpy: the same decisions
-        (the draws are bit-identical; levels may differ in the last bit)."""
-        import numpy as np
-
-        n = len(receivers)
-        links = [self._links.get((src, d)) or self._link(src, d) for d in receivers]
-        P = np.array([positions[d] for d in receivers], dtype=float)
-        d = P - np.array(src_pos, dtype=float)
-        rng = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
-        early = [None] * n
-        if self.max_range_m is not None:
-            for i in np.flatnonzero(rng > self.max_range_m).tolist():
-                early[i] = "out_of_range"
-        if self._period_ns or self._windows:
-            for i, dst in enumerate(receivers):
-                if early[i] is None and not self.link_up(src, dst, t_start):
-                    early[i] = "outage"
-        snr_cfg = self._snr
-        power = snr = None
-        if snr_cfg is not None:
-            md = self.modem
-            r = np.maximum(rng, 1.0)
-            power = md.source_level_db - (snr_cfg.spreading_k * 10.0 * np.log10(r) + self._alpha * r)
-            snr = power - self._noise_db
-        lost = np.zeros(n, dtype=np.int8)           # 0 none, 1 bernoulli, 2 burst, 3 bit_errors
-        if self._p_loss > 0.0:
-            bern = uniform_vec(np.array([lk.bernoulli for lk in links], dtype=np.uint64), seq)
-            lost[bern < self._p_loss] = 1
-        b = self._burst
-        if b is not None:
-            u, u_loss = uniform2_vec(np.array([lk.burst for lk in links], dtype=np.uint64), seq)
-            known = np.array([lk.bad is not None for lk in links])
-            bad = np.array([bool(lk.bad) for lk in links])
-            dt = np.maximum(0, t_start - np.array([lk.at_ns for lk in links], dtype=np.int64)) * 1e-9
-            s_ = b.p_gb_per_s + b.p_bg_per_s
-            decay = np.exp(-s_ * dt)
-            stay = np.where(bad, (b.p_gb_per_s + b.p_bg_per_s * decay) / s_,
-                            (b.p_bg_per_s + b.p_gb_per_s * decay) / s_)
-            new_bad = np.where(known, np.where(u >= stay, ~bad, bad), u < b.p_gb_per_s / s_)
-            burst_loss = u_loss < np.where(new_bad, b.loss_bad, b.loss_good)
-            for i, lk in enumerate(links):
-                if early[i] is None and lost[i] == 0:     # only frames that reach the draw move the chain
-                    lk.bad, lk.at_ns = bool(new_bad[i]), t_start
-                    if burst_loss[i]:
-                        lost[i] = 2
-        reasons: list[str | None] = [None] * n
-        names = (None, "bernoulli", "burst", "bit_errors")
-        plain_bit_errors = snr is not None and self.cfg.collisions != "sinr"
-        snr_l = snr.tolist() if snr is not None else [None] * n
-        for i in range(n):
-            if early[i] is not None:
-                continue
-            if lost[i]:
-                reasons[i] = names[lost[i]]
-            elif plain_bit_errors and uniform_at(links[i].bit_errors, seq) < self._per(snr_l[i], nbytes):
-                reasons[i] = "bit_errors"
-        rng_l = rng.tolist()
-        if self.cfg.propagation:
-            if self._c_const:
-                travel = (rng / self._c_const).tolist()
-            else:
-                z0, speed = src_pos[2], self._speed
-                travel = [r_ / speed(0.5 * (z0 + p[2])) for r_, p in zip(rng_l, P.tolist(), strict=True)]
-        else:
-            travel = [0.0] * n
-        power_l = power.tolist() if power is not None else [None] * n
-        for i in range(n):
-            if early[i] is not None:
-                power_l[i] = snr_l[i] = None
-                travel[i] = 0.0
-        return rng_l, early, power_l, snr_l, reasons, travel
 
     def safe_release_ns(self, now_ns: int, wanted_ns: int) -> int:
         """How far ahead deliveries may be released. With collisions or half-duplex a

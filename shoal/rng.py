@@ -55,30 +55,3 @@ def uniform2_at(base: int, counter: int) -> tuple[float, float]:
 def uniform(seed: int, key: int, counter: int) -> float:
     """A uniform draw in [0, 1) for (seed, key, counter)."""
     return uniform_at(stream_base(seed, key), counter)
-
-
-def _mix_vec(bases, counter: int):
-    """SplitMix64 of ``bases ^ counter`` over a numpy uint64 array (wrapping arithmetic)."""
-    import numpy as np
-
-    u64 = np.uint64
-    z = (bases ^ u64(counter & _M64)) + u64(0x9E3779B97F4A7C15)
-    z = (z ^ (z >> u64(30))) * u64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> u64(27))) * u64(0x94D049BB133111EB)
-    return z ^ (z >> u64(31))
-
-
-def uniform_vec(bases, counter: int):
-    """``uniform_at`` for a numpy array of stream bases (uint64): bit-identical values."""
-    import numpy as np
-
-    return (_mix_vec(bases, counter) >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
-
-
-def uniform2_vec(bases, counter: int):
-    """``uniform2_at`` for a numpy array of stream bases: two arrays, bit-identical."""
-    import numpy as np
-
-    z = _mix_vec(bases, counter)
-    return ((z >> np.uint64(32)).astype(np.float64) * (1.0 / (1 << 32)),
-            (z & np.uint64(0xFFFFFFFF)).astype(np.float64) * (1.0 / (1 << 32)))

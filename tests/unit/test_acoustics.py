@@ -170,33 +170,69 @@ def test_aloha_throughput_follows_g_exp_minus_2g():
         assert abs(S_meas - expect) < 4 * sigma + 0.01, (G, S_meas, expect)
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
-def test_vector_and_scalar_paths_decide_the_same(seed, monkeypatch):
-    """Many receivers go through numpy, few through plain floats: same fates, same times."""
+# Cases of the listening test below: each names the reasons its run must produce, so a
+# draw that never reaches a branch (SINR, a modem, TDMA supersession) fails the test
+# instead of passing it vacuously.
+COMMON = {"latency_s": 0.2, "max_range_m": 2500.0, "bernoulli": {"p": 0.1},
+          "burst": {"p_gb_per_s": 0.05, "p_bg_per_s": 0.3, "loss_bad": 0.7},
+          "snr": {"spreading_k": 2.0, "shipping": 1.0, "wind_mps": 20.0}, "half_duplex": True,
+          "outage": {"period_s": 7.0, "down_fraction": 0.2}}
+MACKENZIE = {"model": "mackenzie", "temperature_c": 27.0, "salinity_psu": 35.0}
+AT_TRANSMIT = {"out_of_range", "outage", "bernoulli", "burst", "modem_busy"}
+LISTENING_CASES = {
+    "sinr, nanomodem-v3, mackenzie": (
+        11, {"modem": "nanomodem-v3", "sound_speed": MACKENZIE, "collisions": "sinr"},
+        AT_TRANSMIT | {"half_duplex", "collision", "bit_errors"}),
+    "bit errors at transmit, nanomodem-v3, mackenzie": (
+        12, {"modem": "nanomodem-v3", "sound_speed": MACKENZIE, "collisions": "none"},
+        AT_TRANSMIT | {"half_duplex", "bit_errors"}),
+    "collisions drop, micromodem-psk5, constant c": (
+        13, {"modem": "micromodem-psk5", "collisions": "drop"}, AT_TRANSMIT | {"half_duplex", "collision"}),
+    "tdma, sinr, nanomodem-v3": (
+        14, {"modem": "nanomodem-v3", "sound_speed": MACKENZIE, "collisions": "sinr",
+             "mac": {"kind": "tdma", "slot_s": 0.6}},
+        AT_TRANSMIT - {"modem_busy"} | {"superseded", "half_duplex", "collision", "bit_errors"}),
+}
+
+
+@pytest.mark.parametrize("case", LISTENING_CASES)
+def test_a_fate_does_not_depend_on_who_else_listens(case):
+    """The fates (and arrival times) of frames heard by many receivers at once equal those
+    of the same frames when each receiver is its channel's only one: the per-receiver
+    decisions share no state across receivers, whatever the loss processes in play."""
+    seed, extra, expected = LISTENING_CASES[case]
+    cfg = COMMON | extra
     rnd = random.Random(seed)
-    cfg = {"latency_s": 0.2, "modem": rnd.choice(["micromodem-psk5", "nanomodem-v3"]),
-           "sound_speed": {"model": rnd.choice(["constant", "mackenzie"])},
-           "max_range_m": 1500.0, "bernoulli": {"p": 0.1},
-           "burst": {"p_gb_per_s": 0.05, "p_bg_per_s": 0.3, "loss_bad": 0.7},
-           "snr": {"spreading_k": 2.0, "wind_mps": 10.0}, "half_duplex": True,
-           "collisions": rnd.choice(["none", "drop", "sinr"]),
-           "outage": {"period_s": 7.0, "down_fraction": 0.2}}
-    ids = [f"v{i}" for i in range(20)]
-    hears = {d: [s for s in ids if s != d] for d in ids}
-    pos = {v: (rnd.uniform(0, 2500), rnd.uniform(0, 2500), rnd.uniform(0, 100)) for v in ids}
-    sends = sorted((k * 5 * S + rnd.randrange(5 * S), v, k) for k in range(60) for v in ids)
+    ids = [f"v{i:02d}" for i in range(12)]
+    everyone = {d: [s for s in ids if s != d] for d in ids}
+    sends = sorted((k * 4 * S + rnd.randrange(4 * S), v, k) for k in range(40) for v in ids)
+    # every vehicle drifts a little between its frames: the geometry changes frame to frame
+    start = {v: (rnd.uniform(0, 3000), rnd.uniform(0, 3000), rnd.uniform(2, 150)) for v in ids}
+    pos = [{v: (x + 3.0 * k, y - 2.0 * k, z) for v, (x, y, z) in start.items()} for k in range(40)]
 
-    def decide(vector_min: int):
-        monkeypatch.setattr(AcousticChannel, "VECTOR_MIN", vector_min)
+    def decide(hears):
         ch = channel(cfg, hears, seed=seed)
-        out = []
+        out, travel = [], {}
         for t, v, k in sends:
-            out += ch.submit(v, k, t, frame(v, k, t), pos)
+            out += ch.submit(v, k, t, frame(v, k, t), pos[k])
             out += [ev for _, ev in ch.due(t)]
-        out += [ev for _, ev in ch.due(10**19)]
-        return sorted((e.src, e.dst, e.seq, e.fate, e.reason, e.t_rx_ns, e.t_start_ns) for e in out)
+        for rx, ev in ch.due(10**19):
+            out.append(ev)
+            if rx is not None:
+                travel[(ev.src, ev.dst, ev.seq)] = rx.travel_s
+        return {(e.src, e.dst, e.seq): (e.fate, e.reason, e.t_ns, e.t_rx_ns, e.t_start_ns, e.range_m,
+                                        e.snr_db) for e in out}, travel
 
-    vector, scalar = decide(8), decide(10**9)
-    assert len(vector) == 60 * 20 * 19
-    assert vector == scalar
-    assert {r for *_, r, _, _ in vector} >= {None, "bernoulli", "burst", "out_of_range", "outage"}
+    many, travel = decide(everyone)
+    alone: dict = {}
+    for d in ids:                  # a channel per receiver: d hears everyone, nobody hears d
+        fates, _ = decide({d: everyone[d]})
+        assert not fates.keys() & alone.keys()
+        alone |= fates
+    assert len(many) == len(sends) * 11
+    assert many == alone
+    reasons = {fate[1] for fate in many.values()}
+    assert reasons >= expected | {None}, f"{case}: not exercised: {sorted(expected - reasons)}"
+    if extra.get("sound_speed") == MACKENZIE:    # the delays are Mackenzie's, not 1500 m/s
+        c = [many[key][5] / t for key, t in travel.items()]
+        assert min(c) > 1530.0 and max(c) < 1545.0
