@@ -9,6 +9,7 @@ import pytest
 
 from netem import physics as P
 from netem.channel import AcousticChannel
+from netem.loss import LinkBudget
 from shoal import scenario as sc
 from shoal.frame import CoordFrame, encode_frame
 from shoal.modems import PRESETS, tdma_slot_s
@@ -95,6 +96,26 @@ def test_per_link_outage_windows():
     ch = channel(cfg, {"b": ["a"], "c": ["a"]})
     assert ch.link_up("a", "b", 5 * S) and not ch.link_up("a", "b", 15 * S)
     assert ch.link_up("a", "c", 15 * S) and ch.link_up("a", "b", 20 * S)
+
+
+def test_periodic_outage_of_listed_links_spares_the_others():
+    cfg = {"outage": {"period_s": 10.0, "down_fraction": 0.5, "links": [["a", "b"]]}}
+    ch = channel(cfg, {"b": ["a"], "c": ["a"], "a": ["b"]})
+    assert ch.link_up("a", "b", 4 * S) and not ch.link_up("a", "b", 6 * S)
+    assert ch.link_up("a", "c", 6 * S) and ch.link_up("b", "a", 6 * S)
+    pos = {v: (0.0, 0.0, 0.0) for v in "abc"}
+    assert [(e.dst, e.reason) for e in ch.submit("a", 0, 6 * S, frame("a", 0, 0), pos)] == [("b", "outage")]
+
+
+def test_received_level_is_source_level_less_transmission_loss():
+    cfg = sc.msgspec_convert_channel({"modem": "nanomodem-v3", "snr": {"spreading_k": 1.7}})
+    budget = LinkBudget(cfg.modem, cfg.snr)
+    for r in (0.5, 10.0, 850.0, 3000.0):
+        tl = P.transmission_loss_db(r, cfg.modem.center_khz, 1.7)
+        assert budget.level_db(r) == pytest.approx(cfg.modem.source_level_db - tl, abs=1e-9)
+    snr = budget.level_db(850.0) - budget.noise_db
+    ebn0 = P.ebn0_db(snr, cfg.modem.bandwidth_khz * 1e3, cfg.modem.bitrate_bps)
+    assert budget.per(snr, 33) == P.per(P.ber(ebn0, "bfsk"), 33)
 
 
 def test_gilbert_elliott_statistics_within_binomial_error():
