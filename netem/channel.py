@@ -75,6 +75,7 @@ class AcousticChannel:
         self._links: dict[tuple[str, str], Link] = {}
         self._queue: list[tuple[int, int, Reception]] = []
         self._order = 0                     # ties in arrival time leave in submission order
+        self._max_air_ns = 0                # the longest frame on air so far (outlives configure)
         self.stats = ChannelStats()
         self.mac: Mac | None = None
         self.interference: Interference | None = None
@@ -171,6 +172,7 @@ class AcousticChannel:
         if air is None:
             air_s = md.airtime_s(n)
             air = self._airtime[n] = (air_s, s_to_ns(air_s))
+            self._max_air_ns = max(self._max_air_ns, air[1])
         air_s, air_ns = air
         waiting = mac.on_air(src, t_tx_ns, t_start, air_ns)
         interference = self.interference
@@ -271,9 +273,10 @@ class AcousticChannel:
                                   None, rec.t_arrival_ns, rec.range_m, rec.snr_db, rec.t_start_ns,
                                   rec.airtime_s)))
         if check and out:
-            # pending receptions begin at or after the earliest pending begin, and frames
-            # not yet sent begin after t_ns
-            earliest = q[0][2].t_begin_ns if q else t_ns
+            # A pending reception begins no earlier than the first arrival in the queue
+            # less the longest airtime (the queue is in arrival order, not begin order);
+            # frames not yet sent begin after t_ns.
+            earliest = q[0][0] - self._max_air_ns if q else t_ns
             interference.prune(min(earliest, t_ns))
         return out
 

@@ -168,6 +168,20 @@ def test_aloha_collides_and_tdma_does_not():
     assert reasons["aloha"] == {"collision"}
 
 
+def test_both_frames_of_a_collision_are_lost_whatever_else_is_in_flight():
+    """A long frame and a short one overlap at the hub; a short frame to another
+    receiver, sent later, arrives before the long one ends. Checking the short frame
+    must not make the channel forget the energy the long one collided with."""
+    ch = channel({"modem": "micromodem-psk1", "collisions": "drop", "propagation": False},
+                 {"hub": ["a", "c"], "x": ["b"]})
+    ch.submit("c", 0, 0, b"s")                            # on air 0.58 s
+    ch.submit("a", 0, S // 10 * 3, b"L" * 192)            # on air 3.5 s from 0.3 s
+    ch.submit("b", 0, 2 * S, b"s")                        # to x, arrives at 2.58 s
+    out = ch.due(2 * S) + ch.due(3 * S) + ch.due(10 * S)
+    assert [(ev.src, ev.dst, ev.reason) for _, ev in out] == [
+        ("c", "hub", "collision"), ("b", "x", None), ("a", "hub", "collision")]
+
+
 def test_aloha_throughput_follows_g_exp_minus_2g():
     """Pure ALOHA with Poisson traffic from many senders: S = G e^{-2G}."""
     n_senders, air = 200, PRESETS["micromodem-fsk"].airtime_s(31)
