@@ -44,6 +44,7 @@ from shoal.clock import s_to_ns
 from shoal.scenario import ChannelCfg
 
 Vec3 = tuple[float, float, float]
+END_NS = 2**63 - 1                       # after every arrival
 Event = m.ChannelEvent
 # events are built positionally below (twice as fast as keywords): pin the field order
 assert Event.__struct_fields__ == ("t_ns", "src", "dst", "seq", "t_tx_ns", "fate", "reason", "t_rx_ns",
@@ -243,11 +244,66 @@ class AcousticChannel:
         self._order = order
         return events
 
-    def safe_release_ns(self, now_ns: int, wanted_ns: int) -> int:
-        """How far ahead deliveries may be released. With collisions or half-duplex a
-        fate depends on frames not sent yet; frames sent after ``now`` arrive no earlier
-        than ``now + latency``, so deliveries up to there are final."""
-        return min(wanted_ns, now_ns + self.latency_ns) if self.interference.active else wanted_ns
+    # -- when a fate is final ------------------------------------------------------------
+    @property
+    def min_delay_ns(self) -> int:
+        """No frame submitted at ``t`` arrives before ``t + min_delay_ns``: latency plus the
+        modem's shortest airtime (an empty payload). The MAC only delays a start and a
+        range only adds travel time."""
+        return self.latency_ns + s_to_ns(self.modem.min_airtime_s)
+
+    def _finality_lag_ns(self) -> int | None:
+        """How far beyond ``known_ns`` every queued fate is final (None: no limit).
+
+        Given that every frame with ``t_tx < known`` has been submitted, a frame still to
+        come has ``t_tx >= known``, so its modem starts at ``t_start >= known``. What it
+        can change in a queued reception R, and therefore which R are safe:
+
+        - TDMA supersedes a frame of the same sender still waiting for its slot, i.e.
+          one with ``t_start > t_tx >= known``. R arrives no earlier than its
+          ``t_start + min_delay``: every R arriving by ``known + min_delay`` started at
+          or before ``known`` and can no longer be superseded.
+        - A collision (drop or SINR) needs the newcomer's first bit at R's receiver
+          before R's last bit; that first bit comes no earlier than
+          ``t_start + latency >= known + latency``: R arriving by then is final.
+        - Half-duplex needs R's receiver on air before R's last bit; it may start
+          transmitting at any ``t_start >= known``: R arriving by ``known`` is final.
+
+        ALOHA without arrival checks decides every fate at transmit: no limit. With
+        several rules the smallest lag holds.
+        """
+        lags = []
+        if self.mac.tdma:
+            lags.append(self.min_delay_ns)
+        if self.cfg.collisions != "none":
+            lags.append(self.latency_ns)
+        if self.cfg.half_duplex:
+            lags.append(0)
+        return min(lags) if lags else None
+
+    def final_horizon_ns(self, known_ns: int) -> int | None:
+        """Given that every frame with ``t_tx < known_ns`` has been submitted, the latest
+        arrival time up to which every queued delivery's fate is final; None when
+        everything queued is final (``_finality_lag_ns`` derives the rules)."""
+        lag = self._finality_lag_ns()
+        return None if lag is None else known_ns + lag
+
+    def release(self, known_ns: int) -> list[tuple[m.AcommsRx | None, m.ChannelEvent]]:
+        """``due`` up to ``final_horizon_ns(known_ns)`` (everything queued when unbounded):
+        each delivery leaves as soon as its fate is final, possibly long before its
+        arrival time, which it carries; the receiver holds it until then."""
+        horizon = self.final_horizon_ns(known_ns)
+        return self.due(END_NS if horizon is None else horizon)
+
+    def next_final_ns(self) -> int | None:
+        """The smallest ``known_ns`` from which ``release(known_ns)`` includes the next
+        queued delivery (a live loop sleeps until then); None when nothing is queued.
+        With no limit on finality the delivery is final already: its ``t_tx_ns``."""
+        if not self._queue:
+            return None
+        t_arrival, _, rec = self._queue[0]
+        lag = self._finality_lag_ns()
+        return rec.t_tx_ns if lag is None else t_arrival - lag
 
     def due(self, t_ns: int) -> list[tuple[m.AcommsRx | None, m.ChannelEvent]]:
         """Deliveries whose arrival time is at or before ``t_ns``, in arrival order

@@ -179,7 +179,10 @@ class NetemNode:
                 continue
             for ev in self.channel.submit(vid, frame.seq, tx.t_ns, tx.frame, positions):
                 publish(events_key, m.encode(ev))
-        release = t_ns if release_ns is None else self.channel.safe_release_ns(t_ns, release_ns)
+        release = t_ns
+        if release_ns is not None:          # never beyond the deliveries whose fate is final
+            final_ns = self.channel.final_horizon_ns(t_ns)
+            release = release_ns if final_ns is None else min(release_ns, final_ns)
         for rx, ev in self.channel.due(release):
             if rx is not None:
                 publish(self.keys.rx(rx.vehicle_id), m.encode(rx))

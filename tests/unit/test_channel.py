@@ -127,3 +127,133 @@ def test_seed_changes_the_draws():
     assert a != b
     assert all(0.0 <= x < 1.0 for x in a)
     assert abs(sum(a) / len(a) - 0.5) < 0.05
+
+
+# -- when a fate is final: the lockstep driver's questions ------------------------------
+def acoustic(**kw) -> sc.ChannelCfg:
+    raw = {"latency_s": 0.5, "modem": "micromodem-psk1", "max_range_m": 2500.0,
+           "snr": {"spreading_k": 2.0, "wind_mps": 20.0, "shipping": 1.0},
+           "bernoulli": {"p": 0.05}, "burst": {"p_gb_per_s": 0.05, "p_bg_per_s": 0.3, "loss_bad": 0.7}}
+    return sc.msgspec_convert_channel(raw | kw)
+
+
+def test_min_delay_is_latency_plus_the_shortest_airtime_and_bounds_every_arrival():
+    cfg = acoustic(mac={"kind": "tdma", "slot_s": 0.8}, half_duplex=True)
+    ch = AcousticChannel(cfg, {d: [s for s in "abcd" if s != d] for d in "abcd"}, seed=3)
+    assert ch.min_delay_ns == s_to_ns(0.5) + s_to_ns(cfg.modem.airtime_s(0))
+    rnd = random.Random(2)
+    sent, out = {}, []
+    for k in range(300):
+        src, t = rnd.choice("abcd"), k * S // 3
+        pos = {v: (rnd.uniform(0, 1000), rnd.uniform(0, 1000), 10.0) for v in "abcd"}
+        ch.submit(src, k, t, rnd.randbytes(rnd.randrange(0, 60)), pos)
+        sent[(src, k)] = t
+        out += ch.due(t)
+    out += ch.due(10**19)
+    assert len(out) > 300 and {ev.reason for _, ev in out} >= {None, "superseded", "half_duplex"}
+    assert min(ev.t_ns - sent[(ev.src, ev.seq)] for _, ev in out) >= ch.min_delay_ns
+
+
+@pytest.mark.parametrize("kw, lag", [
+    ({}, None),                                                      # ALOHA, no arrival checks
+    ({"mac": {"kind": "tdma", "slot_s": 1.0}}, "min_delay"),
+    ({"collisions": "drop"}, "latency"), ({"collisions": "sinr"}, "latency"),
+    ({"half_duplex": True}, 0),
+    ({"mac": {"kind": "tdma", "slot_s": 1.0}, "collisions": "sinr"}, "latency"),
+    ({"mac": {"kind": "tdma", "slot_s": 1.0}, "collisions": "sinr", "half_duplex": True}, 0),
+])
+def test_final_horizon_is_the_smallest_lag_of_the_rules_that_apply(kw, lag):
+    ch = AcousticChannel(acoustic(**kw), {"b": ["a"]}, seed=1)
+    known = 123 * S
+    lags = {"min_delay": ch.min_delay_ns, "latency": ch.latency_ns, 0: 0}
+    assert ch.final_horizon_ns(known) == (None if lag is None else known + lags[lag])
+
+
+def test_each_rule_is_needed():
+    """Releasing one nanosecond beyond the horizon could hand out a fate that changes."""
+    hears = {"hub": ["a", "b"], "a": ["hub"], "b": ["hub"]}
+    pos = {"hub": (0.0, 0.0, 0.0), "a": (300.0, 0.0, 0.0), "b": (0.0, 300.0, 0.0)}
+    # half-duplex: the hub may start transmitting at `known`, while a's frame is still arriving
+    ch = AcousticChannel(acoustic(half_duplex=True, bernoulli={"p": 0.0}, burst=None), hears, seed=1)
+    ch.submit("a", 0, 0, b"x" * 31, pos)
+    t_arr = ch.next_due_ns()
+    assert ch.release(t_arr - 1) == []
+    ch.submit("hub", 0, t_arr - 1, b"y" * 31, pos)
+    assert [ev.reason for _, ev in ch.release(t_arr)] == ["half_duplex"]
+    # collisions: b's frame sent at `known` begins at the hub latency + travel later
+    ch = AcousticChannel(acoustic(collisions="drop", bernoulli={"p": 0.0}, burst=None, propagation=False),
+                         hears, seed=1)
+    ch.submit("a", 0, 0, b"x" * 31, pos)
+    t_arr = ch.next_due_ns()
+    known = t_arr - ch.latency_ns
+    assert ch.final_horizon_ns(known) == t_arr and ch.final_horizon_ns(known - 1) == t_arr - 1
+    assert ch.release(known - 1) == []
+    ch.submit("b", 0, known - 1, b"z" * 31, pos)          # its first bit at the hub: t_arr - 1
+    assert {(ev.src, ev.reason) for _, ev in ch.release(10**19) if ev.dst == "hub"} == {
+        ("a", "collision"), ("b", "collision")}
+    # TDMA: a frame waiting for its slot is superseded by a newer one sent before the slot
+    ch = AcousticChannel(acoustic(mac={"kind": "tdma", "slot_s": 2.0}, bernoulli={"p": 0.0}, burst=None),
+                         {"hub": ["a"]}, seed=1)
+    ch.submit("a", 0, 1, b"x", pos)                        # a's slot: the cycle's first, at 4 s
+    t_arr = ch.next_due_ns()
+    assert ch.next_final_ns() == t_arr - ch.min_delay_ns > 1
+    assert ch.release(t_arr - ch.min_delay_ns - 1) == []
+    ch.submit("a", 1, 2 * S, b"xx", pos)                   # still before the slot: takes it
+    assert [(ev.seq, ev.reason) for _, ev in ch.release(10**19)] == [(0, "superseded"), (1, None)]
+
+
+@pytest.mark.parametrize("kw", [
+    {}, {"mac": {"kind": "tdma", "slot_s": 0.7}}, {"collisions": "drop"}, {"half_duplex": True},
+    {"mac": {"kind": "tdma", "slot_s": 0.7}, "collisions": "sinr", "half_duplex": True},
+    {"collisions": "sinr", "half_duplex": True},
+])
+def test_released_fates_are_the_fates_decided_with_every_frame_known(kw):
+    """Release as early as finality allows, between submissions (every frame before the
+    next submission's t_tx is known): the same fates and times as deciding at the end,
+    and some deliveries leave before their arrival time."""
+    ids = [f"v{i}" for i in range(8)]
+    hears = {d: [s for s in ids if s != d] for d in ids}
+    rnd = random.Random(7)
+    sends = sorted((k * 3 * S + rnd.randrange(3 * S), v, k) for k in range(60) for v in ids)
+    pos = {v: (rnd.uniform(0, 1500), rnd.uniform(0, 1500), rnd.uniform(5, 50)) for v in ids}
+
+    def fates(release: bool):
+        ch = AcousticChannel(acoustic(**kw), hears, seed=4)
+        out, early = [], 0
+        for t, v, k in sends:
+            if release:
+                got = ch.release(t)
+                early += sum(1 for _, ev in got if ev.t_ns > t)
+                assert all(ev.t_ns <= (ch.final_horizon_ns(t) or 10**19) for _, ev in got)
+                out += got
+            out += [(None, ev) for ev in ch.submit(v, k, t, frame(v, k, t), pos)]
+        out += ch.due(10**19)
+        return sorted((e.src, e.dst, e.seq, e.fate, e.reason, e.t_ns, e.snr_db) for _, e in out), early
+
+    at_end, _ = fates(False)
+    released, early = fates(True)
+    assert released == at_end
+    assert len(at_end) == len(sends) * 7
+    assert early > 100 or kw.get("half_duplex")    # half-duplex: final only at arrival
+    reasons = {r for *_, r, _, _ in at_end}
+    assert reasons >= {None, "bernoulli", "burst"}
+    if kw.get("collisions", "none") != "none":
+        assert "collision" in reasons
+    if kw.get("half_duplex"):
+        assert "half_duplex" in reasons
+    if kw.get("mac"):
+        assert "superseded" in reasons
+
+
+def test_next_final_is_when_release_hands_out_the_next_delivery():
+    for kw in ({}, {"half_duplex": True}, {"collisions": "drop"}, {"mac": {"kind": "tdma", "slot_s": 1.0}}):
+        ch = AcousticChannel(acoustic(bernoulli={"p": 0.0}, burst=None, **kw), {"b": ["a"]}, seed=1)
+        assert ch.next_final_ns() is None
+        ch.submit("a", 0, 5 * S, b"x" * 31, {"a": (0.0, 0.0, 0.0), "b": (100.0, 0.0, 0.0)})
+        t = ch.next_final_ns()
+        if ch.final_horizon_ns(0) is None:
+            assert t == 5 * S                               # final at transmit
+        else:
+            assert ch.release(t - 1) == []
+        assert [ev.fate for _, ev in ch.release(t)] == ["delivered"]
+        assert ch.next_final_ns() is None
