@@ -2,12 +2,15 @@
 
 Fifty vehicles spread over a 2 km square, each hearing every other one, broadcast a
 31-byte frame every 10 s (ALOHA, seeded jitter) for 1000 s of simulated time: 245 000
-(frame, receiver) fates. Measured twice in the same process: with the full physics
-(Micromodem PSK, Mackenzie sound speed, SNR -> BER -> PER, Gilbert-Elliott bursts,
-Bernoulli loss, half-duplex, SINR collisions) and, as the baseline, with the seed
-paper's abstraction (fixed latency and periodic outages only).
+(frame, receiver) fates. Measured in the same process with the seed paper's
+abstraction (fixed latency and periodic outages only) as the baseline, and with the
+full physics (Micromodem PSK, Mackenzie sound speed, SNR -> BER -> PER, Gilbert-Elliott
+bursts, Bernoulli loss, half-duplex, SINR collisions); each the best of ``--repeat``
+runs, since a shared machine's noise only ever slows a run down. Every fate goes
+through the channel's one per-receiver decision path. Requirement (issue: the
+acoustic channel): >= 50 000 full-physics fates/s on one core.
 
-Usage: python bench/bench_channel.py [--vehicles N] [--duration-s S]
+Usage: python bench/bench_channel.py [--vehicles N] [--duration-s S] [--repeat K]
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ FULL = {
     "collisions": "sinr", "half_duplex": True, "mac": {"kind": "aloha"},
 }
 PAPER = {"latency_s": 5.0, "propagation": False, "outage": {"period_s": 10.0, "down_fraction": 0.75}}
+REQUIRED_FATES_PER_S = 50_000
 
 
 def run(cfg: dict, n: int, duration_s: float, period_s: float = 10.0) -> tuple[float, int, Counter]:
@@ -63,19 +67,26 @@ def run(cfg: dict, n: int, duration_s: float, period_s: float = 10.0) -> tuple[f
     return time.perf_counter() - t0, fates, reasons
 
 
+def best(cfg: dict, args) -> tuple[float, int, Counter]:
+    return min((run(cfg, args.vehicles, args.duration_s) for _ in range(args.repeat)), key=lambda r: r[0])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--vehicles", type=int, default=50)
     ap.add_argument("--duration-s", type=float, default=1000.0)
+    ap.add_argument("--repeat", type=int, default=3, help="runs per configuration; the best counts")
     args = ap.parse_args()
-    base_t, base_n, _ = run(PAPER, args.vehicles, args.duration_s)
-    full_t, full_n, reasons = run(FULL, args.vehicles, args.duration_s)
-    print(f"== channel decisions, {args.vehicles} vehicles, {args.duration_s:g} s, one core ==")
+    base_t, base_n, _ = best(PAPER, args)
+    full_t, full_n, reasons = best(FULL, args)
+    base_rate, full_rate = base_n / base_t, full_n / full_t
+    print(f"== channel decisions, {args.vehicles} vehicles, {args.duration_s:g} s, one core, "
+          f"best of {args.repeat} ==")
     print(f"  paper abstraction (latency, outages)  {base_n:7d} fates in {base_t:6.2f} s  "
-          f"{base_n / base_t:9.0f} fates/s")
+          f"{base_rate:9.0f} fates/s  (baseline)")
     print(f"  full physics                          {full_n:7d} fates in {full_t:6.2f} s  "
-          f"{full_n / full_t:9.0f} fates/s  ({full_t / full_n / (base_t / base_n):.2f}x the baseline's "
-          "cost per fate)")
+          f"{full_rate:9.0f} fates/s  ({base_rate / full_rate:.2f}x the baseline's cost per fate, "
+          f"{full_rate / REQUIRED_FATES_PER_S:.1f}x the {REQUIRED_FATES_PER_S} fates/s required)")
     print("  full-physics fates: " + ", ".join(f"{k} {v}" for k, v in reasons.most_common()))
 
 
