@@ -78,8 +78,9 @@ class AcousticChannel:
         self._order = 0                     # ties in arrival time leave in submission order
         self._max_air_ns = 0                # the longest frame on air so far (outlives configure)
         self.stats = ChannelStats()
-        self.mac: Mac | None = None
-        self.interference: Interference | None = None
+        # the two parts with state: who is on air, what is arriving where
+        self.mac = Mac(cfg, list(hears))
+        self.interference = Interference(cfg, None)
         self.configure(cfg)
         self.set_topology(hears)
 
@@ -93,12 +94,8 @@ class AcousticChannel:
         self.budget = LinkBudget(cfg.modem, cfg.snr) if cfg.snr is not None else None
         self.outages = Outages(cfg.outage, cfg.outage_windows)
         self.losses = Losses(cfg, self.budget)
-        if self.mac is None:
-            self.mac = Mac(cfg, [])
-            self.interference = Interference(cfg, self.budget)
-        else:          # the MAC and the interference keep what is on air
-            self.mac.configure(cfg)
-            self.interference.configure(cfg, self.budget)
+        self.mac.configure(cfg)                  # both keep what is on air and arriving
+        self.interference.configure(cfg, self.budget)
         self._c_const = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else None
         self._c_cache: dict[int, float] = {}
 
