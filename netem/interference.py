@@ -71,7 +71,13 @@ class Interference:
         self._budget = budget
 
     def transmitting(self, src: str, t_start_ns: int, t_end_ns: int) -> None:
-        self._tx.setdefault(src, []).append((t_start_ns, t_end_ns))
+        on_air = self._tx.setdefault(src, [])
+        if on_air and on_air[-1][0] == t_start_ns:
+            # Two frames of one sender start together only when the newer one took the
+            # slot of the one it superseded (netem.mac), which never went on air.
+            on_air[-1] = (t_start_ns, t_end_ns)
+        else:
+            on_air.append((t_start_ns, t_end_ns))
 
     def arriving(self, rec: Reception) -> None:
         energy = self._energy.get(rec.dst)

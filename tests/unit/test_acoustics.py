@@ -182,6 +182,18 @@ def test_both_frames_of_a_collision_are_lost_whatever_else_is_in_flight():
         ("c", "hub", "collision"), ("b", "x", None), ("a", "hub", "collision")]
 
 
+def test_a_superseded_frame_does_not_keep_its_sender_deaf():
+    """TDMA: a long frame waiting for its slot is superseded by a short one, which takes
+    the slot; the sender's modem is on air only for the short one (half-duplex)."""
+    ch = channel({"modem": "micromodem-psk1", "half_duplex": True, "propagation": False,
+                  "mac": {"kind": "tdma", "slot_s": 2.0}}, {"a": ["b"], "b": ["a"]})
+    ch.submit("a", 0, 1, b"L" * 192)                      # waits for a's slot at 4 s; 3.5 s on air
+    ch.submit("a", 1, 2 * S, b"s")                        # supersedes it: on air 4 s to 4.58 s
+    ch.submit("b", 0, 3 * S, b"s")                        # b's slot at 6 s: a hears it 6 s to 6.58 s
+    assert [(ev.src, ev.seq, ev.reason) for _, ev in ch.due(10**19)] == [
+        ("a", 1, None), ("b", 0, None), ("a", 0, "superseded")]
+
+
 def test_aloha_throughput_follows_g_exp_minus_2g():
     """Pure ALOHA with Poisson traffic from many senders: S = G e^{-2G}."""
     n_senders, air = 200, PRESETS["micromodem-fsk"].airtime_s(31)
