@@ -24,8 +24,9 @@ SINR (``netem.interference``).
 
 Each fate is decided once, by one piece of code: a plain-Python loop over the
 receivers. (A numpy batch path for frames with many receivers made the same
-decisions a second time; without it the 50-vehicle full-physics benchmark went from
-121 700 to 133 000 fates/s, bench/bench_channel.py.)
+decisions a second time. Without it, bench/bench_channel.py's 50 vehicles hearing 49
+each run as fast, ~120 000 full-physics fates/s either way, and the paper abstraction
+faster, 700 000 -> 1 000 000, since the outage schedule is asked once per frame.)
 """
 
 from __future__ import annotations
