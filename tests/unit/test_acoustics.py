@@ -9,6 +9,7 @@ import pytest
 
 from netem import physics as P
 from netem.channel import AcousticChannel
+from netem.loss import LinkBudget
 from shoal import scenario as sc
 from shoal.frame import CoordFrame, encode_frame
 from shoal.modems import PRESETS, tdma_slot_s
@@ -97,6 +98,26 @@ def test_per_link_outage_windows():
     assert ch.link_up("a", "c", 15 * S) and ch.link_up("a", "b", 20 * S)
 
 
+def test_periodic_outage_of_listed_links_spares_the_others():
+    cfg = {"outage": {"period_s": 10.0, "down_fraction": 0.5, "links": [["a", "b"]]}}
+    ch = channel(cfg, {"b": ["a"], "c": ["a"], "a": ["b"]})
+    assert ch.link_up("a", "b", 4 * S) and not ch.link_up("a", "b", 6 * S)
+    assert ch.link_up("a", "c", 6 * S) and ch.link_up("b", "a", 6 * S)
+    pos = {v: (0.0, 0.0, 0.0) for v in "abc"}
+    assert [(e.dst, e.reason) for e in ch.submit("a", 0, 6 * S, frame("a", 0, 0), pos)] == [("b", "outage")]
+
+
+def test_received_level_is_source_level_less_transmission_loss():
+    cfg = sc.msgspec_convert_channel({"modem": "nanomodem-v3", "snr": {"spreading_k": 1.7}})
+    budget = LinkBudget(cfg.modem, cfg.snr)
+    for r in (0.5, 10.0, 850.0, 3000.0):
+        tl = P.transmission_loss_db(r, cfg.modem.center_khz, 1.7)
+        assert budget.level_db(r) == pytest.approx(cfg.modem.source_level_db - tl, abs=1e-9)
+    snr = budget.level_db(850.0) - budget.noise_db
+    ebn0 = P.ebn0_db(snr, cfg.modem.bandwidth_khz * 1e3, cfg.modem.bitrate_bps)
+    assert budget.per(snr, 33) == P.per(P.ber(ebn0, "bfsk"), 33)
+
+
 def test_gilbert_elliott_statistics_within_binomial_error():
     p_gb, p_bg = 0.05, 0.2                    # mean bad spell 5 s, bad fraction 0.2
     cfg = {"burst": {"p_gb_per_s": p_gb, "p_bg_per_s": p_bg, "loss_good": 0.0, "loss_bad": 1.0}}
@@ -147,6 +168,32 @@ def test_aloha_collides_and_tdma_does_not():
     assert reasons["aloha"] == {"collision"}
 
 
+def test_both_frames_of_a_collision_are_lost_whatever_else_is_in_flight():
+    """A long frame and a short one overlap at the hub; a short frame to another
+    receiver, sent later, arrives before the long one ends. Checking the short frame
+    must not make the channel forget the energy the long one collided with."""
+    ch = channel({"modem": "micromodem-psk1", "collisions": "drop", "propagation": False},
+                 {"hub": ["a", "c"], "x": ["b"]})
+    ch.submit("c", 0, 0, b"s")                            # on air 0.58 s
+    ch.submit("a", 0, S // 10 * 3, b"L" * 192)            # on air 3.5 s from 0.3 s
+    ch.submit("b", 0, 2 * S, b"s")                        # to x, arrives at 2.58 s
+    out = ch.due(2 * S) + ch.due(3 * S) + ch.due(10 * S)
+    assert [(ev.src, ev.dst, ev.reason) for _, ev in out] == [
+        ("c", "hub", "collision"), ("b", "x", None), ("a", "hub", "collision")]
+
+
+def test_a_superseded_frame_does_not_keep_its_sender_deaf():
+    """TDMA: a long frame waiting for its slot is superseded by a short one, which takes
+    the slot; the sender's modem is on air only for the short one (half-duplex)."""
+    ch = channel({"modem": "micromodem-psk1", "half_duplex": True, "propagation": False,
+                  "mac": {"kind": "tdma", "slot_s": 2.0}}, {"a": ["b"], "b": ["a"]})
+    ch.submit("a", 0, 1, b"L" * 192)                      # waits for a's slot at 4 s; 3.5 s on air
+    ch.submit("a", 1, 2 * S, b"s")                        # supersedes it: on air 4 s to 4.58 s
+    ch.submit("b", 0, 3 * S, b"s")                        # b's slot at 6 s: a hears it 6 s to 6.58 s
+    assert [(ev.src, ev.seq, ev.reason) for _, ev in ch.due(10**19)] == [
+        ("a", 1, None), ("b", 0, None), ("a", 0, "superseded")]
+
+
 def test_aloha_throughput_follows_g_exp_minus_2g():
     """Pure ALOHA with Poisson traffic from many senders: S = G e^{-2G}."""
     n_senders, air = 200, PRESETS["micromodem-fsk"].airtime_s(31)
@@ -170,33 +217,69 @@ def test_aloha_throughput_follows_g_exp_minus_2g():
         assert abs(S_meas - expect) < 4 * sigma + 0.01, (G, S_meas, expect)
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
-def test_vector_and_scalar_paths_decide_the_same(seed, monkeypatch):
-    """Many receivers go through numpy, few through plain floats: same fates, same times."""
+# Cases of the listening test below: each names the reasons its run must produce, so a
+# draw that never reaches a branch (SINR, a modem, TDMA supersession) fails the test
+# instead of passing it vacuously.
+COMMON = {"latency_s": 0.2, "max_range_m": 2500.0, "bernoulli": {"p": 0.1},
+          "burst": {"p_gb_per_s": 0.05, "p_bg_per_s": 0.3, "loss_bad": 0.7},
+          "snr": {"spreading_k": 2.0, "shipping": 1.0, "wind_mps": 20.0}, "half_duplex": True,
+          "outage": {"period_s": 7.0, "down_fraction": 0.2}}
+MACKENZIE = {"model": "mackenzie", "temperature_c": 27.0, "salinity_psu": 35.0}
+AT_TRANSMIT = {"out_of_range", "outage", "bernoulli", "burst", "modem_busy"}
+LISTENING_CASES = {
+    "sinr, nanomodem-v3, mackenzie": (
+        11, {"modem": "nanomodem-v3", "sound_speed": MACKENZIE, "collisions": "sinr"},
+        AT_TRANSMIT | {"half_duplex", "collision", "bit_errors"}),
+    "bit errors at transmit, nanomodem-v3, mackenzie": (
+        12, {"modem": "nanomodem-v3", "sound_speed": MACKENZIE, "collisions": "none"},
+        AT_TRANSMIT | {"half_duplex", "bit_errors"}),
+    "collisions drop, micromodem-psk5, constant c": (
+        13, {"modem": "micromodem-psk5", "collisions": "drop"}, AT_TRANSMIT | {"half_duplex", "collision"}),
+    "tdma, sinr, nanomodem-v3": (
+        14, {"modem": "nanomodem-v3", "sound_speed": MACKENZIE, "collisions": "sinr",
+             "mac": {"kind": "tdma", "slot_s": 0.6}},
+        AT_TRANSMIT - {"modem_busy"} | {"superseded", "half_duplex", "collision", "bit_errors"}),
+}
+
+
+@pytest.mark.parametrize("case", LISTENING_CASES)
+def test_a_fate_does_not_depend_on_who_else_listens(case):
+    """The fates (and arrival times) of frames heard by many receivers at once equal those
+    of the same frames when each receiver is its channel's only one: the per-receiver
+    decisions share no state across receivers, whatever the loss processes in play."""
+    seed, extra, expected = LISTENING_CASES[case]
+    cfg = COMMON | extra
     rnd = random.Random(seed)
-    cfg = {"latency_s": 0.2, "modem": rnd.choice(["micromodem-psk5", "nanomodem-v3"]),
-           "sound_speed": {"model": rnd.choice(["constant", "mackenzie"])},
-           "max_range_m": 1500.0, "bernoulli": {"p": 0.1},
-           "burst": {"p_gb_per_s": 0.05, "p_bg_per_s": 0.3, "loss_bad": 0.7},
-           "snr": {"spreading_k": 2.0, "wind_mps": 10.0}, "half_duplex": True,
-           "collisions": rnd.choice(["none", "drop", "sinr"]),
-           "outage": {"period_s": 7.0, "down_fraction": 0.2}}
-    ids = [f"v{i}" for i in range(20)]
-    hears = {d: [s for s in ids if s != d] for d in ids}
-    pos = {v: (rnd.uniform(0, 2500), rnd.uniform(0, 2500), rnd.uniform(0, 100)) for v in ids}
-    sends = sorted((k * 5 * S + rnd.randrange(5 * S), v, k) for k in range(60) for v in ids)
+    ids = [f"v{i:02d}" for i in range(12)]
+    everyone = {d: [s for s in ids if s != d] for d in ids}
+    sends = sorted((k * 4 * S + rnd.randrange(4 * S), v, k) for k in range(40) for v in ids)
+    # every vehicle drifts a little between its frames: the geometry changes frame to frame
+    start = {v: (rnd.uniform(0, 3000), rnd.uniform(0, 3000), rnd.uniform(2, 150)) for v in ids}
+    pos = [{v: (x + 3.0 * k, y - 2.0 * k, z) for v, (x, y, z) in start.items()} for k in range(40)]
 
-    def decide(vector_min: int):
-        monkeypatch.setattr(AcousticChannel, "VECTOR_MIN", vector_min)
+    def decide(hears):
         ch = channel(cfg, hears, seed=seed)
-        out = []
+        out, travel = [], {}
         for t, v, k in sends:
-            out += ch.submit(v, k, t, frame(v, k, t), pos)
+            out += ch.submit(v, k, t, frame(v, k, t), pos[k])
             out += [ev for _, ev in ch.due(t)]
-        out += [ev for _, ev in ch.due(10**19)]
-        return sorted((e.src, e.dst, e.seq, e.fate, e.reason, e.t_rx_ns, e.t_start_ns) for e in out)
+        for rx, ev in ch.due(10**19):
+            out.append(ev)
+            if rx is not None:
+                travel[(ev.src, ev.dst, ev.seq)] = rx.travel_s
+        return {(e.src, e.dst, e.seq): (e.fate, e.reason, e.t_ns, e.t_rx_ns, e.t_start_ns, e.range_m,
+                                        e.snr_db) for e in out}, travel
 
-    vector, scalar = decide(8), decide(10**9)
-    assert len(vector) == 60 * 20 * 19
-    assert vector == scalar
-    assert {r for *_, r, _, _ in vector} >= {None, "bernoulli", "burst", "out_of_range", "outage"}
+    many, travel = decide(everyone)
+    alone: dict = {}
+    for d in ids:                  # a channel per receiver: d hears everyone, nobody hears d
+        fates, _ = decide({d: everyone[d]})
+        assert not fates.keys() & alone.keys()
+        alone |= fates
+    assert len(many) == len(sends) * 11
+    assert many == alone
+    reasons = {fate[1] for fate in many.values()}
+    assert reasons >= expected | {None}, f"{case}: not exercised: {sorted(expected - reasons)}"
+    if extra.get("sound_speed") == MACKENZIE:    # the delays are Mackenzie's, not 1500 m/s
+        c = [many[key][5] / t for key, t in travel.items()]
+        assert min(c) > 1530.0 and max(c) < 1545.0
