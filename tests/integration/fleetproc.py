@@ -82,16 +82,17 @@ class LiveFleet:
         return self.spawn(vid, ["agent", "-s", str(self.scenario), "--id", vid, "-e", self.endpoint,
                                 *self.sets, *extra])
 
-    def start_fleet(self, ids, duration_s: float, out: Path | None = None, *, until_s: float = 0.0):
+    def start_fleet(self, ids, duration_s: float, out: Path | None = None, *, until_s: float = 0.0,
+                    netem_args=()):
         """netem (waiting for the recorder when there is one), the recorder, the agents;
         then watch, and wait until every vehicle has reached ``until_s``."""
-        self.start_netem(*(("--wait-for", "recorder") if out else ()))
+        self.start_netem(*(("--wait-for", "recorder") if out else ()), *netem_args)
         if out:
             self.start_recorder(out)
         for v in ids:
             self.start_agent(v, "--duration-s", repr(float(duration_s)))
         self.watch()
-        self.wait_for(lambda: all(self.t_s(v) >= until_s for v in ids), 30,
+        self.wait_for(lambda: all(self.t_s(v) >= until_s for v in ids), 60,
                       f"the fleet to reach t = {until_s} s")
         return self
 

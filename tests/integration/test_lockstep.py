@@ -79,13 +79,8 @@ def test_a_channel_with_no_delay_runs_one_step_windows_and_says_so(tmp_path):
 
 def test_a_vehicle_killed_in_lockstep_is_let_go_and_the_others_finish(live, tmp_path):
     out = tmp_path / "run.mcap"
-    f = live(rtf="max", sets=["clock.duration_s=4000"])
-    f.start_netem("--wait-for", "recorder", "--lease-s", "30")
-    f.start_recorder(out)
-    for v in IDS:
-        f.start_agent(v)
-    f.watch()
-    f.wait_for(lambda: f.t_s("auv3") >= 500, 60, "the fleet to reach t = 500 s")
+    f = live(rtf="max", sets=["clock.duration_s=4000"]).start_fleet(IDS, 4000, out, until_s=500,
+                                                                     netem_args=("--lease-s", "30"))
     f.procs["auv3"].send_signal(signal.SIGKILL)
     for v in ("auv1", "auv2"):
         assert f.procs[v].wait(timeout=120) == 0, f.log(v)
@@ -100,13 +95,7 @@ def test_a_vehicle_killed_in_lockstep_is_let_go_and_the_others_finish(live, tmp_
 
 def test_a_vehicle_joins_a_lockstep_fleet_at_a_window_and_converges(live, tmp_path):
     out = tmp_path / "run.mcap"
-    f = live(rtf="max", sets=["clock.duration_s=20000"])
-    f.start_netem("--wait-for", "recorder")
-    f.start_recorder(out)
-    for v in IDS:
-        f.start_agent(v)
-    f.watch()
-    f.wait_for(lambda: f.t_s("auv1") >= 300, 60, "the fleet to reach t = 300 s")
+    f = live(rtf="max", sets=["clock.duration_s=20000"]).start_fleet(IDS, 20000, out, until_s=300)
     f.start_agent("auv4", "--path", "helix", "--path-offset", "0,0,5", "--start", "5,-25,10",
                   "--gamma0", "60", "--hears", "auv3", "--heard-by", "auv3")
     f.wait_for(lambda: "auv4" in f.nav, 60, "auv4 to step")
@@ -125,13 +114,7 @@ def test_a_vehicle_joins_a_lockstep_fleet_at_a_window_and_converges(live, tmp_pa
 
 def test_a_restarted_netem_finds_the_lockstep_clock_and_window(live, tmp_path):
     out = tmp_path / "run.mcap"
-    f = live(rtf="max", sets=["clock.duration_s=20000"])
-    f.start_netem("--wait-for", "recorder")
-    f.start_recorder(out)
-    for v in IDS:
-        f.start_agent(v)
-    f.watch()
-    f.wait_for(lambda: f.t_s("auv1") >= 300, 60, "the fleet to reach t = 300 s")
+    f = live(rtf="max", sets=["clock.duration_s=20000"]).start_fleet(IDS, 20000, out, until_s=300)
     assert f.stop("netem") == 0
     f.wait_for(lambda: len({f.t_s(v) for v in IDS}) == 1, 10, "the fleet to wait at one window's end")
     stopped_at = f.t_s("auv1")
