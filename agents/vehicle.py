@@ -69,6 +69,7 @@ class Vehicle:
         q0 = dynamics.quat_from_rpy(*cfg.start_rpy_rad)
         self.x: dynamics.State = (*cfg.start_position_m, *q0, *cfg.start_velocity_mps, 0.0, 0.0, 0.0)
         self.gamma = float(cfg.gamma0)
+        self.v_r = scn.fleet.speed
         self.t_ns = 0
         self.seq = 0
         self.broadcast_offset_ns = s_to_ns(cfg.broadcast_offset_s)
@@ -141,6 +142,7 @@ class Vehicle:
 
         self.x = dynamics.step(x, tau, self.model.fast, self.dt_s)
         self.gamma = gamma + v_r * self.dt_s
+        self.v_r = v_r
         self.t_ns = t_ns + self.dt_ns
         self.counters.steps += 1
         return out
@@ -275,6 +277,10 @@ class VehicleNode:
 
     def rejected(self) -> dict[str, int]:
         return dict(self.vehicle.counters.rejected + self._rejected)
+
+    def values(self) -> dict[str, float]:
+        """For a status line: gamma at the vehicle's time, and the rate it last commanded."""
+        return {"gamma": self.vehicle.gamma, "gamma_dot": self.vehicle.v_r}
 
     def take_lateness(self) -> list[int]:
         """Per frame used since the last call: the step time that used it minus its arrival."""

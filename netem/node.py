@@ -123,7 +123,7 @@ class NetemNode:
         """Decode the nav that came (every one: a malformed one is counted) into each
         vehicle's track, oldest first (one publisher's messages come in order)."""
         for vid, payload in self._nav_in.drain():
-            msg = m.decode_counted(payload, m.Nav, self._rejected, "nav_decode")
+            msg = m.decode_counted(payload, m.NavFix, self._rejected, "nav_decode")
             if msg is None:
                 continue
             if msg.vehicle_id != vid:

@@ -220,7 +220,8 @@ class TrackedBus:
             finally:
                 with lock:
                     received[key] += 1
-                wake.set()
+                if not wake.is_set():       # a flag read: set() takes a lock and notifies
+                    wake.set()
 
         self._patterns.append(keyexpr)
         return self.inner.subscribe(keyexpr, counted)

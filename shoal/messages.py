@@ -49,6 +49,16 @@ class Nav(Message, tag="nav/1"):
     neighbours_active: NonNegInt     # |N_i(t)|
 
 
+class NavFix(msgspec.Struct, frozen=True, tag="nav/1", tag_field="type"):
+    """The part of a ``Nav`` the medium needs (where a vehicle was, when): a narrow view
+    that decodes in a third of the time, since netem reads every nav of the fleet. The
+    rest of each nav is checked by those who use it (the recorder keeps malformed ones)."""
+
+    t_ns: NonNegInt
+    vehicle_id: VehicleId
+    position_m: Vec3
+
+
 class AcommsTx(Message, tag="acomms_tx/2"):
     """A frame handed to the sender's modem at ``t_ns``. The medium carries ``frame`` as
     opaque bytes: ``seq`` (the sender's own frame counter) names the frame in every fate,
@@ -204,6 +214,7 @@ class Stats(Message, tag="stats/1"):
     id: str
     counters: dict[str, NonNegInt]   # steps, late_steps, frames_used, ... (cumulative)
     rejected: dict[str, NonNegInt]   # malformed input by kind (cumulative)
+    values: dict[str, Finite] = {}   # agents: gamma and gamma_dot at t_ns (what a status line shows)
     max_lag_ms: Finite = 0.0         # worst lateness of a step against its wall deadline
     lateness_ns: list[int] = []      # agents: per frame used since the last report,
     #                                  the step time that used it minus its arrival time
@@ -227,7 +238,7 @@ class DecodeError(ValueError):
 
 _mp_enc = msgspec.msgpack.Encoder()
 _json_enc = msgspec.json.Encoder()
-_mp_dec = {t: msgspec.msgpack.Decoder(t) for t in (*MESSAGE_TYPES, EventMessage)}
+_mp_dec = {t: msgspec.msgpack.Decoder(t) for t in (*MESSAGE_TYPES, EventMessage, NavFix)}
 _mp_dec_any = msgspec.msgpack.Decoder(AnyMessage)
 _json_dec = {t: msgspec.json.Decoder(t) for t in (*MESSAGE_TYPES, EventMessage)}
 _json_dec_any = msgspec.json.Decoder(AnyMessage)

@@ -55,7 +55,8 @@ def role_stats(role: Role, t_ns: int, extra: dict[str, int] | None = None, *, fi
                max_lag_ms: float = 0.0) -> m.Stats:
     """A role's ``Stats``: its own counters, the driver's (``extra``), its rejected input."""
     lateness = getattr(role, "take_lateness", None)
+    values = getattr(role, "values", None)
     return m.Stats(t_ns=max(t_ns, 0), role=role.kind, id=role.id,
                    counters={**role.counters(), **(extra or {})},
-                   rejected=dict(sorted(role.rejected().items())), max_lag_ms=max_lag_ms,
-                   lateness_ns=lateness() if lateness else [], final=final)
+                   rejected=dict(sorted(role.rejected().items())), values=values() if values else {},
+                   max_lag_ms=max_lag_ms, lateness_ns=lateness() if lateness else [], final=final)

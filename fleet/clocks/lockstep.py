@@ -38,6 +38,10 @@ from shoal.keys import Keys
 
 LEASE_S = 5.0              # wall time a live member may take over one window before it is dropped
 HELLO_EVERY_S = 1.0
+MISSING_POLL_S = 0.002     # messages a report announced are on their way: look again this soon
+BATCH_S = 0.002            # an observer takes what is arriving in batches: at full speed a recorder
+#                            gets ~10 000 messages a second, and a check after each cost more than
+#                            writing them (measured: 1 s of netem's 1.5 s of CPU on the paper)
 
 
 def window_of(channel, dt_ns: int) -> tuple[int, str]:
@@ -67,7 +71,8 @@ class _Reports:
     of what they said they sent."""
 
     def __init__(self, bus: TrackedBus, keys: Keys) -> None:
-        self.inbox = Inbox()
+        self.event = threading.Event()     # set by a report: what a coordinator waits on
+        self.inbox = Inbox(self.event)
         self.reached: dict[str, int] = {}
         self.final: set[str] = set()
         self.hello: set[str] = set()
@@ -141,7 +146,7 @@ class LockstepCoordinator:
         has finished), and every message they said they sent is here; members that die are
         let go, ones that take longer than the lease are dropped from the window. False if
         stopped."""
-        presence, wake = self.medium.presence, self.bus.wake
+        presence, wake = self.medium.presence, reports.event
         deadline = time.monotonic() + self.lease_s
         while not stop.is_set():
             wake.clear()
@@ -165,7 +170,8 @@ class LockstepCoordinator:
                     reports.reached[who] = max(until, obs_until)
                 return True
             self.reporter.beat(self.t_ns, self._extra)
-            wake.wait(min(0.25, self.reporter.seconds_to_next() or 0.25))
+            # woken by a report; membership changes and late messages are looked at soon anyway
+            wake.wait(MISSING_POLL_S if missing else min(0.25, self.reporter.seconds_to_next() or 0.25))
         return False
 
     def _greet(self, stop: threading.Event, reports: _Reports) -> None:
@@ -277,7 +283,7 @@ class LockstepParticipant:
             sent = {}                 # one process, one ledger entry
 
     def _hold(self, stop, ready, what: str) -> bool:
-        """Wait (ticking observers' input meanwhile) until ``ready()``; after the lease,
+        """Wait (writing observers' input meanwhile) until ``ready()``; after the lease,
         say what never came and go on. False if stopped."""
         deadline = time.monotonic() + self.lease_s
         t0 = time.monotonic()
@@ -290,7 +296,10 @@ class LockstepParticipant:
             if time.monotonic() >= deadline:
                 self.log(f"lockstep: {what} did not come within {self.lease_s:g} s; going on")
                 return True
+            tick_event_roles(self.roles, self.reached)
             wake.wait(0.25)
+            if self.observers:
+                stop.wait(BATCH_S)
         return False
 
     def run(self, stop: threading.Event) -> Outcome:
@@ -338,6 +347,8 @@ class LockstepParticipant:
                 tick_event_roles(self.roles, self.reached)
                 self.reporter.beat(self.reached, self._extra)
                 self.bus.wake.wait(min(0.25, self.reporter.seconds_to_next() or 0.25))
+                if self.observers:
+                    stop.wait(BATCH_S)
             else:
                 out.why = "signal"
             if out.why == "end" and self.observers:

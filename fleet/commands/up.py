@@ -38,7 +38,6 @@ from fleet.common import (
     seed_arg,
 )
 from shoal import messages as m
-from shoal.keys import Keys
 
 PR_SET_PDEATHSIG = 1
 STOP_GRACE_S = 15.0
@@ -84,50 +83,37 @@ def register(sub) -> None:
 
 
 class Status:
-    """What the status line shows, from the fleet's own messages."""
+    """What the status line shows, from the processes' ``Stats`` (once a second each): the
+    launcher reads no nav and no fate, so it costs the fleet nothing at any speed."""
 
     def __init__(self) -> None:
-        self.t_ns = 0
-        self.gamma: dict[str, tuple[int, float, float]] = {}   # vid -> (t_ns, gamma, gamma_dot)
-        self.delivered = self.dropped = 0
-        self.counters: dict[str, dict[str, int]] = {}         # process -> its latest counters
+        self.stats: dict[str, m.Stats] = {}     # process -> its latest Stats
         self.rejected: Counter = Counter()      # malformed input seen by the status line
         self.lock = threading.Lock()
-
-    def on_nav(self, key: str, payload: bytes) -> None:
-        nav = m.decode_counted(payload, m.Nav, self.rejected, "nav")
-        if nav is None:
-            return
-        with self.lock:
-            self.gamma[nav.vehicle_id] = (nav.t_ns, nav.gamma, nav.gamma_dot)
-            self.t_ns = max(self.t_ns, nav.t_ns)
-
-    def on_event(self, key: str, payload: bytes) -> None:
-        ev = m.decode_counted(payload, m.EventMessage, self.rejected, "events")
-        if isinstance(ev, m.ChannelEvent):
-            with self.lock:
-                if ev.fate == "delivered":
-                    self.delivered += 1
-                else:
-                    self.dropped += 1
 
     def on_stats(self, key: str, payload: bytes) -> None:
         st = m.decode_counted(payload, m.Stats, self.rejected, "stats")
         if st is not None:
             with self.lock:
-                self.counters[st.id] = st.counters
+                self.stats[st.id] = st
 
     def total(self, name: str) -> int:
-        return sum(c.get(name, 0) for c in self.counters.values())
+        return sum(st.counters.get(name, 0) for st in self.stats.values())
 
     def line(self, duration_s: float) -> str:
         with self.lock:
-            # latest samples come from different steps: compare them at one time
-            g = [gam + rate * (self.t_ns - t) * 1e-9 for t, gam, rate in self.gamma.values()]
+            agents = [st for st in self.stats.values() if st.role == "agent" and "gamma" in st.values]
+            t_ns = max((st.t_ns for st in agents), default=0)
+            # latest samples come from different times: compare them at one time
+            g = [st.values["gamma"] + st.values.get("gamma_dot", 0.0) * (t_ns - st.t_ns) * 1e-9
+                 for st in agents]
             err = max(g) - min(g) if len(g) > 1 else float("nan")
+            netem = self.stats.get("netem")
+            delivered = netem.counters.get("delivered", 0) if netem else 0
+            dropped = sum(v for k, v in netem.counters.items() if k.startswith("dropped_")) if netem else 0
             defects = sum(self.total(k) for k in ("frames_used_late", "released_late", "submitted_late"))
-            return (f"t {self.t_ns * 1e-9:7.1f} / {duration_s:g} s   worst coordination error {err:8.4f}   "
-                    f"frames delivered {self.delivered}, dropped {self.dropped}   "
+            return (f"t {t_ns * 1e-9:7.1f} / {duration_s:g} s   worst coordination error {err:8.4f}   "
+                    f"frames delivered {delivered}, dropped {dropped}   "
                     f"pacing: {self.total('pacing_late_steps')} steps late (no effect)   "
                     f"fidelity defects: {defects}")
 
@@ -187,15 +173,12 @@ def run(args) -> int:
         signal.signal(sig, lambda *_: stop.set())
     from shoal.zbus import ZenohBus, ZenohSettings
 
-    keys = Keys(scn.fleet.name)
     status = Status()
     tty = sys.stderr.isatty()
     failed = False
     t_start = time.monotonic()
     bus = ZenohBus(ZenohSettings(connect=[endpoint]))
     try:
-        bus.subscribe(keys.all_nav, status.on_nav)
-        bus.subscribe(keys.events, status.on_event)
         bus.subscribe(f"shoal/{scn.fleet.name}/*/stats", status.on_stats)
         last_print = 0.0
         while not stop.is_set():
