@@ -120,8 +120,8 @@ def await_fleet(presence, scn, stop: threading.Event, log, *, wait_for=(), requi
         return
     absent_required = {(r, r) for r in require} & missing
     if absent_required:
-        raise ClockRefused(f"netem: {_names(absent_required)} did not come within {timeout_s:g} s: not "
-                           "starting a run that is meant to have it (see its log); stopping")
+        raise ClockRefused(f"netem: {_names(absent_required)} did not come within {timeout_s:g} s and "
+                           "the run must not go without it (--require): not starting; see its log")
     if missing:
         log(f"netem: starting without {_names(missing)} (they join when they come)")
 

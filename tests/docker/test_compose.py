@@ -165,7 +165,8 @@ def test_netem_does_not_start_a_run_without_its_recorder(fleet, tmp_path):
               env={"SHOAL_READY_TIMEOUT_S": "10", "SHOAL_CLOCK_TIMEOUT_S": "30"})
     c("up", "-d", "netem", *IDS)                 # everything but the recorder (and the viewer)
     assert c.wait_exit("netem", timeout_s=120) == 1
-    assert "recorder recorder did not come within 10 s: not starting" in c.logs("netem")
+    netem = c.logs("netem")
+    assert "recorder did not come within 10 s" in netem and "not starting" in netem
     for v in IDS:                                # the vehicles give up too, and say why
         assert c.wait_exit(v, timeout_s=120) == 1, v
         assert "no fleet clock" in c.logs(v)
