@@ -175,6 +175,7 @@ class Vehicle:
 
 
 LATENESS_KEPT = 10_000      # per report: the lateness of each frame used (a bounded sample)
+MARKS_KEPT = 8              # gamma at the last marks, for status lines that compare vehicles
 
 
 class VehicleNode:
@@ -204,6 +205,10 @@ class VehicleNode:
         self._rejected: Counter = Counter()
         self.frames_used_late = 0
         self._lateness: list[int] = []
+        # gamma at every multiple of mark_ns of simulation time (the driver sets the spacing):
+        # reports of different vehicles, made at different moments, share these times
+        self.mark_ns = 10_000_000_000
+        self._marks: dict[int, float] = {}
         self._subs = [
             bus.subscribe(keys.rx(vehicle.id), self._on_rx),
             bus.subscribe(keys.topology, self._on_topology),
@@ -260,6 +265,10 @@ class VehicleNode:
                 self.frames_used_late += 1
             if len(self._lateness) < LATENESS_KEPT:
                 self._lateness.append(late)
+        if t_ns % self.mark_ns == 0:
+            self._marks[t_ns] = self.vehicle.gamma
+            if len(self._marks) > MARKS_KEPT:
+                del self._marks[min(self._marks)]
         out = self.vehicle.step(t_ns, due)
         if out.nav is not None:
             self.bus.publish(self.keys.nav(self.vehicle.id), m.encode(out.nav))
@@ -279,8 +288,15 @@ class VehicleNode:
         return dict(self.vehicle.counters.rejected + self._rejected)
 
     def values(self) -> dict[str, float]:
-        """For a status line: gamma at the vehicle's time, and the rate it last commanded."""
-        return {"gamma": self.vehicle.gamma, "gamma_dot": self.vehicle.v_r}
+        """For a status line: gamma now, the rate last commanded, and gamma at the last marks
+        (``gamma@<t_s>``: compare vehicles at one time, whenever each reported)."""
+        out = {"gamma": self.vehicle.gamma, "gamma_dot": self.vehicle.v_r}
+        out.update({f"gamma@{t * 1e-9:g}": g for t, g in self._marks.items()})
+        return out
+
+    @property
+    def sim_time_ns(self) -> int:
+        return self.vehicle.t_ns
 
     def take_lateness(self) -> list[int]:
         """Per frame used since the last call: the step time that used it minus its arrival."""

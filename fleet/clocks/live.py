@@ -62,8 +62,18 @@ class Reporter:
             role.heartbeat(max(t_ns, 0))
             counters, lag_ms = extra(role) if extra else ({}, 0.0)
             self._rejects[i].check(role.rejected())
+            t_role = getattr(role, "sim_time_ns", t_ns)      # a vehicle reports at its own time
             self.bus.publish(self.keys.role_stats(role.kind, role.id), m.encode(
-                role_stats(role, t_ns, counters, final=final, max_lag_ms=lag_ms)))
+                role_stats(role, t_role, counters, final=final, max_lag_ms=lag_ms)))
+
+
+def set_marks(roles, mark_ns: int) -> None:
+    """How often (simulation time) vehicles keep gamma for their reports: about a report's
+    worth of simulation time, so that the last few marks of all vehicles overlap."""
+    for role in roles:
+        if role.stepped:
+            dt = role.vehicle.dt_ns
+            role.mark_ns = max(dt, mark_ns // dt * dt)
 
 
 def tick_event_roles(roles, t_ns: int, last_tick: dict | None = None) -> None:

@@ -31,7 +31,15 @@ from __future__ import annotations
 import threading
 import time
 
-from fleet.clocks.live import ClockRefused, Outcome, Reporter, running_clock, serve_clock, tick_event_roles
+from fleet.clocks.live import (
+    ClockRefused,
+    Outcome,
+    Reporter,
+    running_clock,
+    serve_clock,
+    set_marks,
+    tick_event_roles,
+)
 from shoal import messages as m
 from shoal.bus import Inbox, Ledger, TrackedBus
 from shoal.keys import Keys
@@ -257,6 +265,7 @@ class LockstepParticipant:
         self.stepped = [r for r in self.roles if r.stepped]
         self.observers = [r for r in self.roles if r.kind == "recorder"]
         self.reporter = Reporter(self.roles, bus, keys, log)
+        set_marks(self.roles, 20 * info.window_ns)     # the last 8 marks span 160 windows
         self.presence = presence
         self.reached = info.t_ns
         self.started = False

@@ -23,7 +23,7 @@ from __future__ import annotations
 import threading
 import time
 
-from fleet.clocks.live import Outcome, Reporter, serve_clock, tick_event_roles
+from fleet.clocks.live import Outcome, Reporter, serve_clock, set_marks, tick_event_roles
 from shoal.bus import TrackedBus
 from shoal.keys import Keys
 from shoal.pacing import PacedClock
@@ -43,6 +43,7 @@ class PacedDriver:
         self.late = {r.id: 0 for r in self.stepped}
         self.max_lag_s = {r.id: 0.0 for r in self.stepped}
         self.reporter = Reporter(self.roles, bus, keys, log)
+        set_marks(self.roles, int(max(1.0, clock.rtf) * 1e9))     # one wall second of sim time
 
     def _extra(self, role):
         if not role.stepped:

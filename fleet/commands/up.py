@@ -100,14 +100,21 @@ class Status:
     def total(self, name: str) -> int:
         return sum(st.counters.get(name, 0) for st in self.stats.values())
 
+    def coordination_error(self) -> float:
+        """max - min gamma at the latest mark every vehicle has reported (nan before that)."""
+        agents = [st for st in self.stats.values() if st.role == "agent"]
+        marks = [{k: v for k, v in st.values.items() if k.startswith("gamma@")} for st in agents]
+        common = set.intersection(*(set(mk) for mk in marks)) if len(marks) > 1 else set()
+        if not common:
+            return float("nan")
+        latest = max(common, key=lambda k: float(k.partition("@")[2]))
+        g = [mk[latest] for mk in marks]
+        return max(g) - min(g)
+
     def line(self, duration_s: float) -> str:
         with self.lock:
-            agents = [st for st in self.stats.values() if st.role == "agent" and "gamma" in st.values]
-            t_ns = max((st.t_ns for st in agents), default=0)
-            # latest samples come from different times: compare them at one time
-            g = [st.values["gamma"] + st.values.get("gamma_dot", 0.0) * (t_ns - st.t_ns) * 1e-9
-                 for st in agents]
-            err = max(g) - min(g) if len(g) > 1 else float("nan")
+            t_ns = max((st.t_ns for st in self.stats.values() if st.role == "agent"), default=0)
+            err = self.coordination_error()
             netem = self.stats.get("netem")
             delivered = netem.counters.get("delivered", 0) if netem else 0
             dropped = sum(v for k, v in netem.counters.items() if k.startswith("dropped_")) if netem else 0
