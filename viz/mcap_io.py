@@ -5,6 +5,9 @@
 - ``log_time`` = ``publish_time`` = the message's simulation time ``t_ns``.
 - zstd chunks of ``chunk_size`` bytes (64 KiB by default: small chunks bound
   what a killed writer loses, NOTES.md).
+- Written with ``CompactIndexWriter`` (viz/mcap_index.py): mcap's ``Writer``, same
+  bytes, but the chunk indexes it holds for the summary take ~10-40 bytes a chunk
+  instead of ~1 KB, so a day-long recording does not grow the recorder (issue 10).
 - Attachments: ``scenario.toml`` (the file as given) and ``scenario.json`` (the
   resolved configuration after ``--set`` overrides; analysis reads this one).
 - Metadata ``shoal``: version, seed, git revision, fleet, law, tool.
@@ -24,10 +27,11 @@ from pathlib import Path
 from typing import IO
 
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from shoal import __version__
 from shoal import messages as m
+from viz.mcap_index import CompactIndexWriter
 
 DEFAULT_CHUNK_BYTES = 64 * 1024
 RAW_ENCODING = "application/octet-stream"
@@ -40,7 +44,7 @@ class McapRunWriter:
     ) -> None:
         self._own = not hasattr(out, "write")
         self._fh = open(out, "wb") if self._own else out  # noqa: SIM115
-        self._w = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._w = CompactIndexWriter(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile="", library=f"shoal/{__version__}")
         self._schemas: dict[type, int] = {}
         self._channels: dict[str, int] = {}
@@ -166,7 +170,7 @@ def recover(src: str | Path, dst: str | Path) -> tuple[int, bool]:
     channels: dict[int, int] = {}
     count, truncated = 0, False
     with open(src, "rb") as fin, open(dst, "wb") as fout:
-        w = Writer(fout, chunk_size=DEFAULT_CHUNK_BYTES, compression=CompressionType.ZSTD)
+        w = CompactIndexWriter(fout, chunk_size=DEFAULT_CHUNK_BYTES, compression=CompressionType.ZSTD)
         w.start(profile="", library=f"shoal/{__version__} (recovered)")
         try:
             for r in StreamReader(fin).records:

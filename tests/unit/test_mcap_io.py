@@ -9,7 +9,9 @@ from mcap.reader import make_reader
 from fleet.runner import run
 from shoal import messages as m
 from shoal import scenario as sc
-from viz.mcap_io import read_recording
+from shoal.keys import Keys
+from viz.mcap_io import McapRunWriter, read_recording, recover
+from viz.recorder import KIND_TYPES
 
 
 def short_run(raw, tmp_path, seconds=20.0):
@@ -78,3 +80,41 @@ def test_reader_decodes_every_message_type(raw, tmp_path):
     joined = [e.vehicle_id for _, e in rec.of_type(m.Membership) if e.change == "joined"]
     assert joined == ["auv1", "auv2", "auv3"]
     assert len(rec.messages) == res.messages
+
+
+def test_live_cadence_file_keeps_its_summary_and_survives_a_cut(raw, tmp_path):
+    """The recorder's way of writing (a flush, so a chunk, every second of wall time)
+    with packed chunk indexes (issue 10): summary, statistics and chunk indexes are
+    right, every message comes back, a torn copy reads as far as it goes and recovers."""
+    _, out, _ = short_run(raw, tmp_path, seconds=120.0)
+    msgs = read_recording(out).messages
+    live = tmp_path / "live.mcap"
+    w = McapRunWriter(live, scenario_toml="", scenario_resolved={"x": 1}, metadata={"tool": "test"})
+    keys = Keys("paper")
+    for i, (topic, msg) in enumerate(msgs):
+        w.write(topic, msg, KIND_TYPES[keys.classify(topic)[0]])
+        if i % 46 == 45:
+            w.flush()
+    w.close()
+    with open(live, "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == len(msgs)
+        assert len(summary.chunk_indexes) == summary.statistics.chunk_count >= len(msgs) // 46
+        assert sorted(ci.message_start_time for ci in summary.chunk_indexes) == [
+            ci.message_start_time for ci in summary.chunk_indexes]
+        assert sum(1 for _ in reader.iter_messages()) == len(msgs)
+        nav = [msg for _, _, msg in reader.iter_messages(topics=["shoal/paper/auv2/nav"])]
+        assert len(nav) == 1200
+    assert read_recording(live).messages == msgs
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(live.read_bytes()[: live.stat().st_size * 2 // 3])
+    part = read_recording(cut)
+    assert part.truncated and 0 < len(part.messages) < len(msgs)
+    assert part.messages == msgs[: len(part.messages)]
+    fixed = tmp_path / "fixed.mcap"
+    count, truncated = recover(cut, fixed)
+    assert truncated and count == len(part.messages)
+    with open(fixed, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+        assert summary.statistics.message_count == count and summary.chunk_indexes
