@@ -105,7 +105,10 @@ class PackedChunkIndexes:
 
     def _seal(self) -> None:
         if self._pending:
-            self._blocks.append(zstandard.ZstdCompressor(level=3).compress(bytes(self._pending)))
+            frame = zstandard.ZstdCompressor(level=3).compress(bytes(self._pending))
+            # python-zstandard returns a bytes of the frame's length in an allocation of
+            # the worst-case size (~ the input's): copy it, or a block keeps ~16 KiB.
+            self._blocks.append(bytes(memoryview(frame)))
             self._pending = bytearray()
 
     def nbytes(self) -> int:

@@ -85,15 +85,44 @@ def test_compact_writer_writes_the_same_bytes_as_mcap():
         assert len(summary.chunk_indexes) == summary.statistics.chunk_count > 1
 
 
-def test_packed_indexes_stay_small():
-    buf = io.BytesIO()
-    w = CompactIndexWriter(buf, chunk_size=64 * 1024)
+def test_the_writer_holds_a_few_bytes_a_chunk():
+    """What the writer keeps per chunk written (flush every 100 messages, 10 channels),
+    by tracemalloc: everything, not just the packed store's own count."""
+    import tracemalloc
+
+    class Sink:     # a file that keeps nothing
+        pos = 0
+
+        def write(self, data):
+            self.pos += len(data)
+            return len(data)
+
+        def tell(self):
+            return self.pos
+
+        def flush(self):
+            pass
+
+    w = CompactIndexWriter(Sink(), chunk_size=64 * 1024)
     w.start()
     chans = [w.register_channel(f"c{i}", "json", 0) for i in range(10)]
-    for k in range(200_000):
-        w.add_message(chans[k % 10], k * 100_000_000, b"x" * 300, k * 100_000_000)
-        if k % 460 == 459:
-            w.flush()
-    assert len(w.chunk_indexes) > 1000
-    assert w.chunk_indexes.nbytes() / len(w.chunk_indexes) < 30
+
+    def write(ks):
+        for k in ks:
+            w.add_message(chans[k % 10], k * 100_000_000, b"x" * 300, k * 100_000_000)
+            if k % 100 == 99:
+                w.flush()
+
+    write(range(10_000))
+    tracemalloc.start()
+    try:
+        before, chunks = tracemalloc.get_traced_memory()[0], len(w.chunk_indexes)
+        write(range(10_000, 160_000))
+        held = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    per_chunk = held / (len(w.chunk_indexes) - chunks)
+    assert len(w.chunk_indexes) - chunks == 1500
+    assert per_chunk < 20, per_chunk
+    assert w.chunk_indexes.nbytes() / len(w.chunk_indexes) < 15
     w.finish()
