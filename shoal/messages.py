@@ -212,7 +212,7 @@ class Stats(Message, tag="stats/1"):
     t_ns: NonNegInt
     role: Literal["agent", "netem", "recorder", "viewer"]
     id: str
-    counters: dict[str, NonNegInt]   # steps, late_steps, frames_used, ... (cumulative)
+    counters: dict[str, NonNegInt]   # steps, pacing_late_steps, frames_used_late, ... (cumulative)
     rejected: dict[str, NonNegInt]   # malformed input by kind (cumulative)
     values: dict[str, Finite] = {}   # agents: gamma and gamma_dot at t_ns (what a status line shows)
     max_lag_ms: Finite = 0.0         # worst lateness of a step against its wall deadline

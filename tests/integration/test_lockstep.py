@@ -95,7 +95,7 @@ def test_a_vehicle_killed_in_lockstep_is_let_go_and_the_others_finish(live, tmp_
 
 def test_a_vehicle_joins_a_lockstep_fleet_at_a_window_and_converges(live, tmp_path):
     out = tmp_path / "run.mcap"
-    f = live(rtf="max", sets=["clock.duration_s=20000"]).start_fleet(IDS, 20000, out, until_s=300)
+    f = live(rtf="max", sets=["clock.duration_s=3000"]).start_fleet(IDS, 3000, out, until_s=300)
     f.start_agent("auv4", "--path", "helix", "--path-offset", "0,0,5", "--start", "5,-25,10",
                   "--gamma0", "60", "--hears", "auv3", "--heard-by", "auv3")
     f.wait_for(lambda: "auv4" in f.nav, 60, "auv4 to step")
