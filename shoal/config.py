@@ -18,6 +18,39 @@ PosFloat = Annotated[float, msgspec.Meta(gt=0)]
 NonNegFloat = Annotated[float, msgspec.Meta(ge=0)]
 Fraction = Annotated[float, msgspec.Meta(ge=0, le=1)]
 
+# Ranges that mean something physically and fit the types the numbers become. Times end
+# up as int64 nanoseconds (9.2e9 s): a run, a delay or a period is at most MAX_TIME_S
+# (~116 days), leaving room for sums; a step is at least a microsecond. Places are in the
+# working area, every coordinate within WORKING_AREA_M of the origin (100 km: an
+# acoustic fleet's whole theatre); rates, gains and forces within a few orders of
+# magnitude of any small AUV's. Out of range is a one-line error naming the key.
+MAX_TIME_S = 1e7
+WORKING_AREA_M = 1e5
+MAX_RATE = 1e6                 # per-second rates, gains, bit rates' and frequencies' headroom
+MIN_STEP_S = 1e-6
+
+def between(lo: float, hi: float):
+    """A float in [lo, hi], as a type msgspec checks."""
+    return Annotated[float, msgspec.Meta(ge=lo, le=hi)]
+
+
+def up_to(hi: float):
+    """A float in (0, hi], as a type msgspec checks."""
+    return Annotated[float, msgspec.Meta(gt=0, le=hi)]
+
+
+Seconds = Annotated[float, msgspec.Meta(gt=0, le=MAX_TIME_S)]
+NonNegSeconds = Annotated[float, msgspec.Meta(ge=0, le=MAX_TIME_S)]
+SignedSeconds = Annotated[float, msgspec.Meta(ge=-MAX_TIME_S, le=MAX_TIME_S)]
+StepSeconds = Annotated[float, msgspec.Meta(ge=MIN_STEP_S, le=10.0)]
+Coordinate = Annotated[float, msgspec.Meta(ge=-WORKING_AREA_M, le=WORKING_AREA_M)]
+Distance = Annotated[float, msgspec.Meta(gt=0, le=10 * WORKING_AREA_M)]
+Rate = Annotated[float, msgspec.Meta(gt=0, le=MAX_RATE)]
+NonNegRate = Annotated[float, msgspec.Meta(ge=0, le=MAX_RATE)]
+Gain = Annotated[float, msgspec.Meta(gt=0, le=1e3)]
+Angle = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]                 # radians
+Point = tuple[Coordinate, Coordinate, Coordinate]
+
 
 class ScenarioError(ValueError):
     """Bad scenario input. ``str(err)`` is one line: ``<key>: <problem>``."""

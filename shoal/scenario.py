@@ -22,9 +22,26 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 from shoal import modems
+from shoal.config import (
+    Angle,
+    Distance,
+    Fraction,
+    Gain,
+    NonNegRate,
+    NonNegSeconds,
+    Point,
+    Rate,
+    ScenarioError,
+    Seconds,
+    SignedSeconds,
+    StepSeconds,
+    between,
+    check_finite,
+    translate,
+    up_to,
+)
 from shoal.config import Cfg as _Cfg
-from shoal.config import Fraction, NonNegFloat, PosFloat, ScenarioError, check_finite, translate
-from shoal.keys import RESERVED_IDS
+from shoal.keys import ID_RE, RESERVED_IDS
 from shoal.modems import ModemCfg
 
 Vec3 = tuple[float, float, float]
@@ -36,23 +53,23 @@ LAWS = ("eq6", "remark6", "stamped")
 
 class FleetCfg(_Cfg):
     name: FleetName = "fleet"
-    speed: PosFloat = 0.5            # v_L, path-parameter units per second
-    speed_dot: float = 0.0           # dv_L/dt (constant-speed missions: 0)
+    speed: up_to(1e3) = 0.5       # v_L, path-parameter units per second
+    speed_dot: between(-1e3, 1e3) = 0.0   # dv_L/dt (constant-speed missions: 0)
 
 
 class ClockCfg(_Cfg):
-    dt_s: PosFloat = 0.05
-    duration_s: PosFloat = 1000.0
-    nav_rate_hz: PosFloat = 10.0     # nav messages per second of sim time
+    dt_s: StepSeconds = 0.05         # 1 us to 10 s
+    duration_s: Seconds = 1000.0
+    nav_rate_hz: up_to(1e4) = 10.0     # nav messages per second of sim time
 
 
 class CoordinationCfg(_Cfg):
     law: Literal["eq6", "remark6", "stamped"] = "remark6"
-    k: PosFloat = 0.1
-    assumed_delay_s: NonNegFloat = 0.0      # tau-hat, remark6 only
-    broadcast_period_s: PosFloat = 0.5
-    broadcast_jitter_s: NonNegFloat = 0.0   # each broadcast late by U(0, jitter), seeded
-    stale_after_s: PosFloat | None = None   # default 1.5 x broadcast period
+    k: Gain = 0.1
+    assumed_delay_s: NonNegSeconds = 0.0      # tau-hat, remark6 only
+    broadcast_period_s: Seconds = 0.5
+    broadcast_jitter_s: NonNegSeconds = 0.0   # each broadcast late by U(0, jitter), seeded
+    stale_after_s: Seconds | None = None      # default 1.5 x broadcast period
 
     @property
     def stale_after(self) -> float:
@@ -66,17 +83,17 @@ class OutageCfg(_Cfg):
     """Periodic link failures: up first, then down for ``down_fraction`` of every period.
     Fleet-wide unless ``links`` lists the directed links it applies to."""
 
-    period_s: PosFloat
+    period_s: Seconds
     down_fraction: Fraction
-    phase_s: float = 0.0
+    phase_s: SignedSeconds = 0.0
     links: list[Link] | None = None
 
 
 class OutageWindowCfg(_Cfg, kw_only=True):
     """An explicit outage: links down from ``start_s`` to ``end_s``."""
 
-    start_s: float
-    end_s: float
+    start_s: SignedSeconds
+    end_s: SignedSeconds
     links: list[Link] | None = None
 
 
@@ -88,8 +105,8 @@ class BurstCfg(_Cfg, kw_only=True):
     """Gilbert-Elliott loss per directed link, with transition *rates* in time (1/s):
     mean bad spell 1/p_bg_per_s, steady-state bad fraction p_gb / (p_gb + p_bg)."""
 
-    p_gb_per_s: NonNegFloat
-    p_bg_per_s: PosFloat
+    p_gb_per_s: NonNegRate
+    p_bg_per_s: Rate
     loss_good: Fraction = 0.0
     loss_bad: Fraction = 1.0
 
@@ -99,7 +116,7 @@ class SnrCfg(_Cfg):
 
     spreading_k: Annotated[float, msgspec.Meta(ge=1.0, le=2.0)] = 1.5
     shipping: Fraction = 0.5
-    wind_mps: NonNegFloat = 0.0
+    wind_mps: between(0, 100) = 0.0
 
 
 class SoundSpeedCfg(_Cfg):
@@ -115,24 +132,24 @@ class MacCfg(_Cfg):
     ``slot_s`` defaults to airtime + max propagation (``max_range_m``) + ``guard_s``."""
 
     kind: Literal["aloha", "tdma"] = "aloha"
-    slot_s: PosFloat | None = None
-    guard_s: NonNegFloat = 0.1
-    max_range_m: PosFloat | None = None
+    slot_s: Seconds | None = None
+    guard_s: NonNegSeconds = 0.1
+    max_range_m: Distance | None = None
 
 
 class ChannelCfg(_Cfg):
-    latency_s: NonNegFloat = 0.0
+    latency_s: NonNegSeconds = 0.0
     modem: ModemCfg = ModemCfg()     # input: a preset name or a table, plus [channel.modem_params]
     propagation: bool = True         # add range / c to every delay (off: the seed paper's abstraction)
     sound_speed: SoundSpeedCfg = SoundSpeedCfg()
-    max_range_m: PosFloat | None = None
+    max_range_m: Distance | None = None
     outage: OutageCfg | None = None
     outage_windows: list[OutageWindowCfg] = []
     bernoulli: BernoulliCfg = BernoulliCfg()
     burst: BurstCfg | None = None
     snr: SnrCfg | None = None
     collisions: Literal["none", "drop", "sinr"] = "none"
-    interference_range_m: PosFloat | None = None
+    interference_range_m: Distance | None = None
     half_duplex: bool = False
     mac: MacCfg = MacCfg()
 
@@ -140,27 +157,37 @@ class ChannelCfg(_Cfg):
 class PathFollowingCfg(_Cfg):
     """Gains of CONTROL.md section 2."""
 
-    d_m: PosFloat = 1.5              # look-ahead distance
-    ell_m: PosFloat = 2.0            # saturation length: correction speed <= k * ell
-    k: PosFloat = 0.2                # kinematic gain, 1/s
-    k2: tuple[PosFloat, PosFloat, PosFloat] = (1.0, 2.0, 2.0)   # dynamic gains, 1/s
+    d_m: up_to(1e3) = 1.5         # look-ahead distance
+    ell_m: up_to(1e3) = 2.0       # saturation length: correction speed <= k * ell
+    k: Gain = 0.2                    # kinematic gain, 1/s
+    k2: tuple[Gain, Gain, Gain] = (1.0, 2.0, 2.0)   # dynamic gains, 1/s
 
 
 class HelixPathCfg(_Cfg, tag="helix", tag_field="kind"):
-    radius_m: PosFloat
-    period: PosFloat                 # gamma per turn
-    phase_rad: float = 0.0
-    climb_m: float = 0.0             # z per unit gamma
-    center_m: Vec3 = (0.0, 0.0, 0.0)
+    radius_m: Distance
+    period: up_to(1e9)            # gamma per turn
+    phase_rad: Angle = 0.0
+    climb_m: between(-1e3, 1e3) = 0.0   # z per unit gamma
+    center_m: Point = (0.0, 0.0, 0.0)
+
+    def metres_per_gamma(self) -> float:
+        """|p_d'|, the same all along a helix."""
+        return math.hypot(2 * math.pi * self.radius_m / self.period, self.climb_m)
 
 
 class LinePathCfg(_Cfg, tag="line", tag_field="kind", kw_only=True):
-    origin_m: Vec3 = (0.0, 0.0, 0.0)
-    direction: Vec3                  # |direction| = metres per unit gamma
+    origin_m: Point = (0.0, 0.0, 0.0)
+    direction: tuple[between(-1e3, 1e3), between(-1e3, 1e3), between(-1e3, 1e3)]   # |.| = m per unit gamma
+
+    def metres_per_gamma(self) -> float:
+        return math.hypot(*self.direction)
 
 
 class WaypointsPathCfg(_Cfg, tag="waypoints", tag_field="kind"):
-    points_m: Annotated[list[Vec3], msgspec.Meta(min_length=2)]
+    points_m: Annotated[list[Point], msgspec.Meta(min_length=2)]
+
+    def metres_per_gamma(self) -> float:
+        return 1.0                   # gamma is arc length in metres
 
 
 PathCfg = HelixPathCfg | LinePathCfg | WaypointsPathCfg
@@ -169,31 +196,32 @@ PathCfg = HelixPathCfg | LinePathCfg | WaypointsPathCfg
 class VehicleParams(_Cfg):
     """Rigid-body, added-mass, damping and restoring constants (CONTROL.md section 1)."""
 
-    m11: PosFloat                    # kg, mass + added mass, surge
-    m22: PosFloat                    # kg, sway
-    m33: PosFloat                    # kg, heave
-    j11: PosFloat                    # kg m^2, inertia + added, roll
-    j22: PosFloat                    # kg m^2, pitch
-    j33: PosFloat                    # kg m^2, yaw
-    x_u: NonNegFloat                 # kg/s, linear damping
-    y_v: NonNegFloat
-    z_w: NonNegFloat
-    k_p: NonNegFloat                 # kg m^2/s
-    m_q: NonNegFloat
-    n_r: NonNegFloat
-    x_uu: NonNegFloat                # kg/m, quadratic damping
-    y_vv: NonNegFloat
-    z_ww: NonNegFloat
-    k_pp: NonNegFloat                # kg m^2
-    m_qq: NonNegFloat
-    n_rr: NonNegFloat
-    weight_n: NonNegFloat            # W
-    buoyancy_n: NonNegFloat          # B
-    r_b_m: Vec3                      # centre of buoyancy in body frame (origin at CG)
-    tau_u_min_n: float               # actuator limits
-    tau_u_max_n: float
-    tau_q_max_nm: PosFloat
-    tau_r_max_nm: PosFloat
+    m11: up_to(1e6)                    # kg, mass + added mass, surge
+    m22: up_to(1e6)                    # kg, sway
+    m33: up_to(1e6)                    # kg, heave
+    j11: up_to(1e6)                    # kg m^2, inertia + added, roll
+    j22: up_to(1e6)                    # kg m^2, pitch
+    j33: up_to(1e6)                    # kg m^2, yaw
+    x_u: between(0, 1e6)                 # kg/s, linear damping
+    y_v: between(0, 1e6)
+    z_w: between(0, 1e6)
+    k_p: between(0, 1e6)                 # kg m^2/s
+    m_q: between(0, 1e6)
+    n_r: between(0, 1e6)
+    x_uu: between(0, 1e6)                # kg/m, quadratic damping
+    y_vv: between(0, 1e6)
+    z_ww: between(0, 1e6)
+    k_pp: between(0, 1e6)                # kg m^2
+    m_qq: between(0, 1e6)
+    n_rr: between(0, 1e6)
+    weight_n: between(0, 1e8)            # W
+    buoyancy_n: between(0, 1e8)          # B
+    # centre of buoyancy in the body frame (origin at the CG)
+    r_b_m: tuple[between(-100, 100), between(-100, 100), between(-100, 100)]
+    tau_u_min_n: between(-1e6, 1e6)      # actuator limits
+    tau_u_max_n: between(-1e6, 1e6)
+    tau_q_max_nm: up_to(1e6)
+    tau_r_max_nm: up_to(1e6)
 
 
 # REMUS 100: Prestero (2001), "Verification of a six-degree of freedom simulation
@@ -224,13 +252,13 @@ class VehicleCfg(_Cfg, kw_only=True):
     model: str = "remus100"
     params: dict[str, float | list[float]] = {}
     path: str
-    path_offset_m: Vec3 = (0.0, 0.0, 0.0)
-    start_position_m: Vec3
-    start_rpy_rad: Vec3 = (0.0, 0.0, 0.0)    # input convenience only; state uses a quaternion
-    start_velocity_mps: Vec3 = (0.0, 0.0, 0.0)
-    gamma0: float = 0.0
+    path_offset_m: Point = (0.0, 0.0, 0.0)
+    start_position_m: Point
+    start_rpy_rad: tuple[Angle, Angle, Angle] = (0.0, 0.0, 0.0)   # input only; the state uses a quaternion
+    start_velocity_mps: tuple[between(-100, 100), between(-100, 100), between(-100, 100)] = (0.0, 0.0, 0.0)
+    gamma0: between(-1e9, 1e9) = 0.0
     hears: list[VehicleId] = []
-    broadcast_offset_s: NonNegFloat = 0.0    # first broadcast at this time, then every period
+    broadcast_offset_s: NonNegSeconds = 0.0   # first broadcast at this time, then every period
     path_following: PathFollowingCfg | None = None
 
 
@@ -292,6 +320,15 @@ def reconfigured_channel(cfg: ChannelCfg | None, assignments, *, cross_checks: b
                                 "(only channel.* keys can change at run time)")
         apply_override(raw, a)
     return msgspec_convert_channel(raw["channel"], cross_checks=cross_checks)
+
+
+def top_speed_mps(p: VehicleParams) -> float:
+    """The surge speed at which full thrust balances the damping: x_uu u^2 + x_u u = tau_u_max."""
+    if p.tau_u_max_n <= 0:
+        return 0.0
+    if p.x_uu == 0:
+        return math.inf if p.x_u == 0 else p.tau_u_max_n / p.x_u
+    return (-p.x_u + math.sqrt(p.x_u * p.x_u + 4 * p.x_uu * p.tau_u_max_n)) / (2 * p.x_uu)
 
 
 def resolve_params(model: str, overrides: dict[str, Any], key: str = "vehicle") -> VehicleParams:
@@ -384,6 +421,8 @@ def from_raw(raw: dict[str, Any], overrides: list[str] = (), *,
         apply_override(raw, assignment)
     if isinstance(raw.get("channel"), dict):
         raw["channel"] = _resolve_channel(raw["channel"])
+    _check_raw_finite(raw)
+    _convert_named_parts(raw)
     try:
         scn = msgspec.convert(raw, Scenario)
     except msgspec.ValidationError as exc:
@@ -391,6 +430,41 @@ def from_raw(raw: dict[str, Any], overrides: list[str] = (), *,
     check_finite(scn, "")
     _validate(scn, set(external_neighbours))
     return scn
+
+
+def _check_raw_finite(node: Any, key: str = "") -> None:
+    """nan and inf are refused before any range check (which would call nan "not <= 1e7")."""
+    if isinstance(node, float) and not math.isfinite(node):
+        raise ScenarioError(key, "must be finite (not nan or inf)")
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _check_raw_finite(v, f"{key}.{k}" if key else str(k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            vid = v.get("id") if key == "vehicle" and isinstance(v, dict) else None
+            _check_raw_finite(v, f"vehicle.{vid}" if isinstance(vid, str) else f"{key}[{i}]")
+
+
+def _convert_named_parts(raw: dict[str, Any]) -> None:
+    """Check each path and each vehicle alone first, so an error names it as the user
+    does (``paths.helix.radius_m``, ``vehicle.auv1.gamma0``), not by position."""
+    paths = raw.get("paths")
+    if isinstance(paths, dict):
+        for name, table in paths.items():
+            try:
+                msgspec.convert(table, PathCfg)
+            except msgspec.ValidationError as exc:
+                raise translate(exc, prefix=f"paths.{name}") from None
+    vehicles = raw.get("vehicle")
+    if isinstance(vehicles, list):
+        for table in vehicles:
+            vid = table.get("id") if isinstance(table, dict) else None
+            if not isinstance(vid, str) or not ID_RE.match(vid):
+                continue            # the whole-scenario check names it by position
+            try:
+                msgspec.convert(table, VehicleCfg)
+            except msgspec.ValidationError as exc:
+                raise translate(exc, prefix=f"vehicle.{vid}") from None
 
 
 def load(path: str | FsPath, overrides: list[str] = ()) -> Scenario:
@@ -424,7 +498,14 @@ def _validate(scn: Scenario, external: set[str] = frozenset()) -> None:
                 raise ScenarioError(f"{key}.hears", f"unknown vehicle id {h!r}")
         if len(set(v.hears)) != len(v.hears):
             raise ScenarioError(f"{key}.hears", "lists a neighbour twice")
-        scn.vehicle_params(v)
+        params = scn.vehicle_params(v)
+        asked = (scn.fleet.speed + max(0.0, scn.fleet.speed_dot) * scn.clock.duration_s) \
+            * scn.paths[v.path].metres_per_gamma()
+        reach = top_speed_mps(params)
+        if asked > reach:
+            raise ScenarioError("fleet.speed", f"vehicle {v.id}'s path asks for {asked:.3g} m/s; a "
+                                f"{v.model} reaches {reach:.3g} m/s at full thrust (tau_u_max_n "
+                                f"{params.tau_u_max_n:g} N): lower fleet.speed or change the path")
     for name, p in scn.paths.items():
         key = f"paths.{name}"
         if isinstance(p, LinePathCfg) and math.hypot(*p.direction) == 0:
