@@ -21,6 +21,7 @@ from agents.coordination import Coordinator
 from shoal import messages as m
 from shoal.bus import Bus, Inbox
 from shoal.clock import s_to_ns
+from shoal.config import WORKING_AREA_M
 from shoal.frame import CoordFrame, FrameError, decode_frame, encode_frame
 from shoal.keys import Keys
 from shoal.paths import build_path
@@ -35,6 +36,32 @@ from shoal.scenario import Scenario, VehicleCfg
 _NAV_SCALE = np.array(
     [1e6] * 3 + [1e8] * 4 + [1e6] * 3 + [1e8] * 3 + [1e8] * 3 + [1e6, 1e8] + [1e6] * 10
 )
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What the model can mean. Beyond these (or not finite) the integration has diverged:
+    bad input (a stiff or tiny vehicle, a path or a speed the controller cannot follow)
+    rather than physics, and nothing downstream should be fed the numbers."""
+
+    position_m: float = 10 * WORKING_AREA_M     # any coordinate
+    speed_mps: float = 100.0                   # |v|; a small AUV does ~2.5 m/s
+    rate_radps: float = 100.0                  # |omega|
+    gamma: float = 1e12
+    force: float = 1e9                         # any commanded tau, before the actuator limits
+
+
+LIMITS = Limits()
+
+
+class DivergedError(Exception):
+    """A vehicle's state, control or gamma diverged; ``str`` is the one line to show."""
+
+    def __init__(self, msg: m.Diverged) -> None:
+        value = "not finite" if msg.value is None else f"{msg.value:.3g}"
+        super().__init__(f"{msg.vehicle_id} diverged at t = {msg.t_ns * 1e-9:.2f} s: {msg.quantity} = "
+                         f"{value} (limit {msg.limit:g})")
+        self.msg = msg
 
 
 @dataclass(slots=True)
@@ -123,9 +150,13 @@ class Vehicle:
         for rx in inbox:
             self.receive(rx)
         x, gamma = self.x, self.gamma
+        self._check(t_ns, x, gamma)
         v_r, n_active = self.coord.rate(t_ns, gamma)
         pd, pd1, pd2 = self.path.eval(gamma)
         tau_raw, e = path_following(x, pd, pd1, pd2, self.v_L, self.v_L_dot, self.gains, self.model)
+        f = LIMITS.force
+        if not (abs(tau_raw[0]) <= f and abs(tau_raw[1]) <= f and abs(tau_raw[2]) <= f):
+            self._diverged(t_ns, "|tau| [N, N m]", max(map(abs, tau_raw)), f)
         tau = self.model.clip(tau_raw)
 
         out = StepOutput()
@@ -146,6 +177,29 @@ class Vehicle:
         self.t_ns = t_ns + self.dt_ns
         self.counters.steps += 1
         return out
+
+    def _check(self, t_ns: int, x, gamma: float) -> None:
+        """The state at ``t_ns`` is finite and within ``LIMITS`` (comparisons with nan fail,
+        so nan is caught too); else ``DivergedError``. ~1 us of a ~27 us step."""
+        lim = LIMITS
+        p = lim.position_m
+        if not (abs(x[0]) <= p and abs(x[1]) <= p and abs(x[2]) <= p):
+            self._diverged(t_ns, "|position| [m]", max(abs(x[0]), abs(x[1]), abs(x[2])), p)
+        v2 = x[7] * x[7] + x[8] * x[8] + x[9] * x[9]
+        if not v2 <= lim.speed_mps * lim.speed_mps:
+            self._diverged(t_ns, "|v| [m/s]", math.sqrt(v2), lim.speed_mps)
+        w2 = x[10] * x[10] + x[11] * x[11] + x[12] * x[12]
+        if not w2 <= lim.rate_radps * lim.rate_radps:
+            self._diverged(t_ns, "|omega| [rad/s]", math.sqrt(w2), lim.rate_radps)
+        q2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6]
+        if not 0.5 <= q2 <= 2.0:          # a unit quaternion, renormalised each step
+            self._diverged(t_ns, "|q|^2", q2, 1.0)
+        if not abs(gamma) <= lim.gamma:
+            self._diverged(t_ns, "|gamma|", abs(gamma), lim.gamma)
+
+    def _diverged(self, t_ns: int, quantity: str, value: float, limit: float):
+        raise DivergedError(m.Diverged(t_ns=t_ns, vehicle_id=self.id, quantity=quantity,
+                                       value=value if math.isfinite(value) else None, limit=limit))
 
     def _nav(self, t_ns, x, gamma, v_r, e, pd, tau, n_active) -> m.Nav:
         rpy = dynamics.rpy_from_quat(x[3], x[4], x[5], x[6])
@@ -269,7 +323,11 @@ class VehicleNode:
             self._marks[t_ns] = self.vehicle.gamma
             if len(self._marks) > MARKS_KEPT:
                 del self._marks[min(self._marks)]
-        out = self.vehicle.step(t_ns, due)
+        try:
+            out = self.vehicle.step(t_ns, due)
+        except DivergedError as exc:        # said on the bus (netem records it), then stop
+            self.bus.publish(self.keys.diverged(self.id), m.encode(exc.msg))
+            raise
         if out.nav is not None:
             self.bus.publish(self.keys.nav(self.vehicle.id), m.encode(out.nav))
         if out.tx is not None:

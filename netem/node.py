@@ -73,6 +73,7 @@ class NetemNode:
             bus.subscribe(keys.all_nav, self._on_nav),
             bus.subscribe(keys.all_announce, self._on_announce),
             bus.subscribe(keys.netem_control, self._on_control),
+            bus.subscribe(keys.all_diverged, self._on_diverged),
         ]
         self._own_presence = presence is None
         self.presence = presence or Presence(bus, keys)
@@ -103,6 +104,14 @@ class NetemNode:
             self._rejected["announce_key_mismatch"] += 1
             return
         self.control.put(msg)
+
+    def _on_diverged(self, key: str, payload: bytes) -> None:
+        kind, vid = self.keys.classify(key)
+        msg = m.decode_counted(payload, m.Diverged, self._rejected, "diverged_decode")
+        if msg is not None and msg.vehicle_id == vid:
+            self.control.put(msg)
+        elif msg is not None:
+            self._rejected["diverged_key_mismatch"] += 1
 
     def _on_control(self, key: str, payload: bytes) -> None:
         msg = m.decode_counted(payload, m.ChannelSet, self._rejected, "control_decode")
@@ -188,6 +197,9 @@ class NetemNode:
         for item in self.control.drain():
             if isinstance(item, m.Announce):
                 changed |= self._apply_announce(item)
+            elif isinstance(item, m.Diverged):
+                self.bus.publish(events_key, m.encode(m.Membership(
+                    t_ns=item.t_ns, role="agent", vehicle_id=item.vehicle_id, change="diverged")))
             else:
                 change = self._reconfigure(item, t_ns)
                 self.changes.append(change)

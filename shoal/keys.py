@@ -64,6 +64,13 @@ class Keys:
     def stats(self, vid: str) -> str:
         return f"{ROOT}/{self.fleet}/{vid}/stats"
 
+    def diverged(self, vid: str) -> str:
+        return f"{ROOT}/{self.fleet}/{vid}/diverged"
+
+    @property
+    def all_diverged(self) -> str:
+        return f"{ROOT}/{self.fleet}/*/diverged"
+
     @property
     def events(self) -> str:
         return f"{ROOT}/{self.fleet}/netem/events"
@@ -165,7 +172,7 @@ class Keys:
             return "window", None
         if len(rest) == 3 and rest[:2] == ["lockstep", "done"] and ID_RE.match(rest[2]):
             return "done", rest[2]
-        if len(rest) == 2 and rest[1] in ("nav", "announce", "stats") and ID_RE.match(rest[0]):
+        if len(rest) == 2 and rest[1] in ("nav", "announce", "stats", "diverged") and ID_RE.match(rest[0]):
             return rest[1], rest[0]
         if len(rest) == 3 and rest[1] == "acomms" and rest[2] in ("tx", "rx") and ID_RE.match(rest[0]):
             return rest[2], rest[0]

@@ -109,12 +109,25 @@ class ChannelEvent(Message, tag="channel_event/1"):
 
 
 class Membership(Message, tag="membership/1"):
-    """A process joined or was lost (from liveliness), published by netem on the events key."""
+    """A process joined or was lost (from liveliness), or a vehicle's state diverged (from
+    its ``Diverged``), published by netem on the events key."""
 
     t_ns: NonNegInt
     role: Literal["agent", "netem", "recorder", "viewer", "launcher"]
     vehicle_id: str
-    change: Literal["joined", "lost"]
+    change: Literal["joined", "lost", "diverged"]
+
+
+class Diverged(Message, tag="diverged/1"):
+    """A vehicle's state, control or gamma left what the model can mean (not finite, or
+    beyond the bounds of ``agents.vehicle.LIMITS``): its run stopped at ``t_ns``. Published by
+    the vehicle on ``shoal/<fleet>/<vid>/diverged``. ``value`` is None when it was not finite."""
+
+    t_ns: NonNegInt
+    vehicle_id: VehicleId
+    quantity: str                    # e.g. "|v| [m/s]"
+    value: Finite | None
+    limit: Finite
 
 
 class ChannelSet(Message, tag="channel_set/1"):
@@ -223,11 +236,11 @@ class Stats(Message, tag="stats/1"):
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     Nav, AcommsTx, AcommsRx, ChannelEvent, Membership, Announce, Topology, ClockInfo, Stats,
-    ChannelSet, ChannelChange, Window, Done,
+    ChannelSet, ChannelChange, Window, Done, Diverged,
 )
 AnyMessage = (
     Nav | AcommsTx | AcommsRx | ChannelEvent | Membership | Announce | Topology | ClockInfo | Stats
-    | ChannelSet | ChannelChange | Window | Done
+    | ChannelSet | ChannelChange | Window | Done | Diverged
 )
 EventMessage = ChannelEvent | Membership | ChannelChange
 

@@ -29,6 +29,7 @@ KIND_TYPES = {
     "control": m.ChannelSet,
     "window": m.Window,
     "done": m.Done,
+    "diverged": m.Diverged,
 }
 
 

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
+from agents.vehicle import DivergedError
 from fleet.common import (
     EXIT_OK,
+    EXIT_RUNTIME,
     add_scenario_args,
     cannot_write,
     float_arg,
@@ -52,7 +55,13 @@ def run(args) -> int:
         except OSError as exc:
             raise cannot_write(out, exc) from None
     progress = None if args.quiet else ProgressBar(f"sim {scn.fleet.name}")
-    res = run_scenario(scn, out, scenario_toml=text, progress=progress)
+    try:
+        res = run_scenario(scn, out, scenario_toml=text, progress=progress)
+    except DivergedError as exc:       # the recording is finished, with the vehicle's Diverged
+        if progress is not None and progress.tty:
+            progress.stream.write("\n")
+        print(f"shoal sim: {exc}" + (f" (recorded in {out})" if out else ""), file=sys.stderr)
+        return EXIT_RUNTIME
     summary = {
         "recording": str(out) if out else None,
         "simulated_s": round(res.sim_s, 3),
