@@ -113,6 +113,7 @@ def test_every_message_type_has_a_defined_drawing():
         m.ChannelChange(t_ns=0, assignments=["channel.bernoulli.p=0.1"], applied=True),
         m.Window(seq=0, t0_ns=0, t1_ns=5, members=["auv1"]),
         m.Done(t_ns=5, seq=0, role="agent", id="auv1"),
+        m.Diverged(t_ns=5, vehicle_id="auv1", quantity="|v| [m/s]", value=None, limit=100.0),
     ]
     samples = SAMPLES + extra
     assert {type(x) for x in samples} == set(m.MESSAGE_TYPES)
