@@ -20,7 +20,7 @@ import signal
 import sys
 
 from fleet.commands import ALL
-from fleet.common import EXIT_INPUT, EXIT_OK, EXIT_RUNTIME, InputError, MissingExtra, Parser
+from fleet.common import EXIT_INPUT, EXIT_OK, EXIT_RUNTIME, InputError, MissingExtra, Parser, one_line
 from shoal import __version__
 
 
@@ -57,10 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except InputError as exc:
-        print(f"shoal {args.command}: error: {exc}", file=sys.stderr)
+        print(one_line(f"shoal {args.command}: error: {exc}"), file=sys.stderr)
         return EXIT_INPUT
     except MissingExtra as exc:
-        print(f"shoal {args.command}: error: {exc}", file=sys.stderr)
+        print(one_line(f"shoal {args.command}: error: {exc}"), file=sys.stderr)
         return EXIT_RUNTIME
     except KeyboardInterrupt:
         print(f"shoal {args.command}: interrupted", file=sys.stderr)

@@ -21,6 +21,7 @@ from pathlib import Path
 from shoal import __version__
 from shoal import messages as m
 from shoal import scenario as sc
+from shoal.config import MAX_TIME_S
 
 NETEM_PORT = 7447
 DEFAULT_NETEM = f"tcp/127.0.0.1:{NETEM_PORT}"
@@ -56,13 +57,19 @@ def require_rerun(command: str) -> None:
                            "pip install 'shoal[view]' (in Docker, the view service's image has it)")
 
 
+def one_line(text: str) -> str:
+    """An error message as one printable line, whatever the user typed into it."""
+    return text if text.isprintable() else text.encode("unicode_escape").decode("ascii")
+
+
 class Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, exit 2 (argparse prints usage too)
-        self.exit(EXIT_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        self.exit(EXIT_INPUT, one_line(f"{self.prog}: error: {message} (see {self.prog} --help)") + "\n")
 
 
-def float_arg(strictly_positive: bool):
-    """argparse type: a finite number > 0 (or >= 0)."""
+def float_arg(strictly_positive: bool, most: float = MAX_TIME_S):
+    """argparse type: a finite number > 0 (or >= 0), at most ``most`` (default: the
+    longest time a run can hold, ``shoal.config.MAX_TIME_S``)."""
     bound = "> 0" if strictly_positive else ">= 0"
 
     def parse(text: str) -> float:
@@ -70,8 +77,8 @@ def float_arg(strictly_positive: bool):
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-        if not math.isfinite(value) or value < 0 or (strictly_positive and value == 0):
-            raise argparse.ArgumentTypeError(f"{text!r} must be a finite number {bound}")
+        if not math.isfinite(value) or value < 0 or (strictly_positive and value == 0) or value > most:
+            raise argparse.ArgumentTypeError(f"{text!r} must be a finite number {bound} and at most {most:g}")
         return value
 
     return parse

@@ -47,7 +47,8 @@ Coordinate = Annotated[float, msgspec.Meta(ge=-WORKING_AREA_M, le=WORKING_AREA_M
 Distance = Annotated[float, msgspec.Meta(gt=0, le=10 * WORKING_AREA_M)]
 Rate = Annotated[float, msgspec.Meta(gt=0, le=MAX_RATE)]
 NonNegRate = Annotated[float, msgspec.Meta(ge=0, le=MAX_RATE)]
-Gain = Annotated[float, msgspec.Meta(gt=0, le=1e3)]
+Gain = Annotated[float, msgspec.Meta(ge=1e-6, le=1e3)]                  # 1/s (a law divides by it)
+Length = Annotated[float, msgspec.Meta(ge=1e-3, le=1e3)]                # m, a controller's scale
 Angle = Annotated[float, msgspec.Meta(ge=-1e3, le=1e3)]                 # radians
 Point = tuple[Coordinate, Coordinate, Coordinate]
 
@@ -56,8 +57,16 @@ class ScenarioError(ValueError):
     """Bad scenario input. ``str(err)`` is one line: ``<key>: <problem>``."""
 
     def __init__(self, key: str, problem: str) -> None:
+        key, problem = _printable(key), _printable(problem)
         super().__init__(f"{key}: {problem}" if key else problem)
         self.key, self.problem = key, problem
+
+
+def _printable(text: str) -> str:
+    """Keys and values come from users: escape what would break the one line (a newline,
+    a NEL, a control character) instead of printing it (fleet.common.one_line does the same
+    for every message the command line prints)."""
+    return text if text.isprintable() else text.encode("unicode_escape").decode("ascii")
 
 
 class Cfg(msgspec.Struct, frozen=True, forbid_unknown_fields=True, kw_only=True):

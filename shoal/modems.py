@@ -17,7 +17,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 from shoal.clock import s_to_ns
-from shoal.config import Cfg, NonNegFloat, PosFloat, ScenarioError, check_finite, translate
+from shoal.config import Cfg, ScenarioError, between, check_finite, translate
 
 Modulation = Literal["bpsk", "bfsk", "bpsk-rayleigh"]
 
@@ -27,13 +27,15 @@ class ModemCfg(Cfg):
     the preamble (the seed paper's abstraction)."""
 
     preset: str = "ideal"                      # the preset these values started from
-    bitrate_bps: PosFloat | None = None
-    max_frame_bytes: Annotated[int, msgspec.Meta(ge=1)] = 10**9
-    preamble_s: NonNegFloat = 0.0
-    header_bytes: Annotated[int, msgspec.Meta(ge=0)] = 0
-    center_khz: PosFloat = 25.0
-    bandwidth_khz: PosFloat = 5.0
-    source_level_db: float = 185.0             # dB re 1 uPa at 1 m
+    # bounded so that every airtime is a finite number of int64 nanoseconds (at 1 bit/s, a
+    # frame of the 31-byte coordination payload lasts 4 min; a 1 MB one 93 days)
+    bitrate_bps: between(1.0, 1e9) | None = None
+    max_frame_bytes: Annotated[int, msgspec.Meta(ge=1, le=10**9)] = 10**9
+    preamble_s: between(0.0, 1e3) = 0.0
+    header_bytes: Annotated[int, msgspec.Meta(ge=0, le=1000)] = 0
+    center_khz: between(1e-3, 1e4) = 25.0
+    bandwidth_khz: between(1e-3, 1e4) = 5.0
+    source_level_db: between(0.0, 300.0) = 185.0    # dB re 1 uPa at 1 m
     modulation: Modulation = "bpsk"
 
     def airtime_s(self, payload_bytes: int) -> float:

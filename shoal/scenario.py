@@ -23,10 +23,12 @@ import msgspec
 
 from shoal import modems
 from shoal.config import (
+    MAX_TIME_S,
     Angle,
     Distance,
     Fraction,
     Gain,
+    Length,
     NonNegRate,
     NonNegSeconds,
     Point,
@@ -60,7 +62,7 @@ class FleetCfg(_Cfg):
 class ClockCfg(_Cfg):
     dt_s: StepSeconds = 0.05         # 1 us to 10 s
     duration_s: Seconds = 1000.0
-    nav_rate_hz: up_to(1e4) = 10.0     # nav messages per second of sim time
+    nav_rate_hz: between(1 / MAX_TIME_S, 1e4) = 10.0   # nav messages per second of sim time
 
 
 class CoordinationCfg(_Cfg):
@@ -157,15 +159,15 @@ class ChannelCfg(_Cfg):
 class PathFollowingCfg(_Cfg):
     """Gains of CONTROL.md section 2."""
 
-    d_m: up_to(1e3) = 1.5         # look-ahead distance
-    ell_m: up_to(1e3) = 2.0       # saturation length: correction speed <= k * ell
+    d_m: Length = 1.5                # look-ahead distance
+    ell_m: Length = 2.0              # saturation length: correction speed <= k * ell
     k: Gain = 0.2                    # kinematic gain, 1/s
     k2: tuple[Gain, Gain, Gain] = (1.0, 2.0, 2.0)   # dynamic gains, 1/s
 
 
 class HelixPathCfg(_Cfg, tag="helix", tag_field="kind"):
     radius_m: Distance
-    period: up_to(1e9)            # gamma per turn
+    period: between(1e-3, 1e9)       # gamma per turn
     phase_rad: Angle = 0.0
     climb_m: between(-1e3, 1e3) = 0.0   # z per unit gamma
     center_m: Point = (0.0, 0.0, 0.0)

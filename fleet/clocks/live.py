@@ -96,8 +96,11 @@ def await_clock(bus, keys: Keys, roles, stop: threading.Event, log, *, timeout_s
     say so every ten seconds. None if stopped or ``timeout_s`` ran out."""
     said_at = None
     start = time.monotonic()
+    rejected = Counter() if rejected is None else rejected
+    nonsense = RejectLog(log, "clock")
     while not stop.is_set():
         info = fetch_clock(bus, keys.clock, timeout_s=ASK_EVERY_S, rejected=rejected)
+        nonsense.check(rejected)
         if info is not None:
             if said_at is not None:
                 log("clock found, starting")

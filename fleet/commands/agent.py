@@ -22,6 +22,7 @@ from fleet.common import (
 from fleet.compose import compose
 from shoal import scenario as sc
 from shoal.clock import s_to_ns
+from shoal.config import WORKING_AREA_M
 from shoal.keys import check_vehicle_id
 
 
@@ -31,9 +32,20 @@ def vec3_arg(text: str) -> tuple[float, float, float]:
         vals = tuple(float(p) for p in parts)
     except ValueError:
         vals = ()
-    if len(vals) != 3 or not all(abs(v) < 1e12 for v in vals):
-        raise argparse.ArgumentTypeError(f"{text!r} is not three numbers X,Y,Z")
+    if len(vals) != 3 or not all(abs(v) <= WORKING_AREA_M for v in vals):
+        raise argparse.ArgumentTypeError(f"{text!r} is not three numbers X,Y,Z within the working area "
+                                         f"(+-{WORKING_AREA_M:g} m)")
     return vals  # type: ignore[return-value]
+
+
+def gamma_arg(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not abs(value) <= 1e9:                  # as vehicle.gamma0 (nan fails too)
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number within +-1e9")
+    return value
 
 
 def ids_arg(text: str) -> list[str]:
@@ -60,7 +72,7 @@ def register(sub) -> None:
     a.add_argument("--path", help="path template of a new vehicle (a [paths] name of the scenario)")
     a.add_argument("--path-offset", type=vec3_arg, metavar="X,Y,Z", help="translation of the path [m]")
     a.add_argument("--start", type=vec3_arg, metavar="X,Y,Z", help="start position, NED [m]")
-    a.add_argument("--gamma0", type=float, help="initial coordination state")
+    a.add_argument("--gamma0", type=gamma_arg, help="initial coordination state")
     a.add_argument("--hears", type=ids_arg, metavar="ID,ID", help="ids this vehicle receives from")
     a.add_argument("--heard-by", type=ids_arg, default=[], metavar="ID,ID",
                    help="ids that should receive this vehicle (netem routes them; they accept it)")

@@ -35,7 +35,7 @@ def register(sub) -> None:
     who.add_argument("--scenario", "-s", metavar="SCENARIO",
                      help="take the fleet name from this scenario (and check the change against its channel)")
     who.add_argument("--fleet", default=None, help="fleet name (default: 'fleet', the scenario default)")
-    c.add_argument("--timeout-s", type=float_arg(strictly_positive=True), default=5.0, metavar="S")
+    c.add_argument("--timeout-s", type=float_arg(strictly_positive=True, most=3600), default=5.0, metavar="S")
     add_zenoh_args(c, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM])
     c.set_defaults(func=run)
 

@@ -39,7 +39,8 @@ def register(sub) -> None:
     n.add_argument("--ready-timeout-s", type=float_arg(strictly_positive=False), default=30.0,
                    metavar="S", help="wait this long for the scenario's vehicles (and --wait-for, --require) "
                    "before starting the clock (default 30)")
-    n.add_argument("--lookahead-ms", type=float_arg(strictly_positive=False), default=20.0, metavar="MS",
+    n.add_argument("--lookahead-ms", type=float_arg(strictly_positive=False, most=10_000), default=20.0,
+                   metavar="MS",
                    help="paced: a delivery whose fate waits on later frames (collisions, half-duplex, TDMA) "
                    "is released this much wall time before its arrival; receivers hold it until then "
                    "(default 20). Other deliveries are released the moment their frame comes.")
@@ -52,7 +53,7 @@ def register(sub) -> None:
     n.add_argument("--exit-at-end", action="store_true",
                    help="paced: exit once the clock reaches clock.duration_s (default: run until stopped, "
                    "for vehicles added later). A lockstep run always ends there.")
-    n.add_argument("--lease-s", type=float_arg(strictly_positive=True), default=5.0, metavar="S",
+    n.add_argument("--lease-s", type=float_arg(strictly_positive=True, most=3600), default=5.0, metavar="S",
                    help="lockstep: a live process that has not finished a window after S seconds of wall "
                    "time is dropped from it (a dead one goes within the 1 s liveliness lease; default 5)")
     add_scenario_args(n)

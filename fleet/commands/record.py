@@ -33,7 +33,8 @@ def register(sub) -> None:
     )
     r.add_argument("--scenario", "-s", required=True, metavar="SCENARIO")
     r.add_argument("--out", "-o", required=True, metavar="RUN.mcap")
-    r.add_argument("--flush-every-s", type=float_arg(strictly_positive=True), default=1.0, metavar="S")
+    r.add_argument("--flush-every-s", type=float_arg(strictly_positive=True, most=3600), default=1.0,
+                   metavar="S", help="finish the chunk in progress and flush at least this often (default 1)")
     r.add_argument("--as-folder-owner", action="store_true",
                    help="started as root (a container): give the file to the owner of its folder and drop "
                    "root (to that user, or to uid 1000 when root owns the folder)")

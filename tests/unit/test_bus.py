@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import msgspec
 import pytest
 
 from shoal.bus import MemoryBus
@@ -65,3 +66,27 @@ def test_memory_bus_liveliness():
     t2.undeclare()
     assert seen == [("shoal/f/alive/agent/a", True), ("shoal/f/alive/agent/b", True),
                     ("shoal/f/alive/agent/a", False), ("shoal/f/alive/agent/b", False)]
+
+
+def test_clock_answers_that_make_no_sense_are_skipped_and_counted():
+    import time
+    from collections import Counter
+
+    from shoal import messages as m
+    from shoal.pacing import fetch_clock
+
+    bus, key = MemoryBus(), "shoal/f/clock"
+    week = 7 * 86_400 * 10**9
+    bus.serve(key, lambda: b"\x93 not a clock")
+    bus.serve(key, lambda: m.encode(m.ClockInfo(kind="paced", epoch_wall_ns=time.time_ns() + week, rtf=5.0)))
+    bus.serve(key, lambda: m.encode(m.ClockInfo(kind="lockstep", t_ns=10)))            # no window
+    rejected: Counter = Counter()
+    assert fetch_clock(bus, key, rejected=rejected) is None
+    assert rejected == {"clock_decode": 1, "clock_nonsense": 2}
+    good = m.ClockInfo(kind="paced", epoch_wall_ns=time.time_ns(), rtf=5.0)
+    bus.serve(key, lambda: m.encode(good))
+    assert fetch_clock(bus, key, rejected=rejected) == good
+    # an rtf beyond the paced range does not even decode as a clock
+    bad_rtf = msgspec.msgpack.encode({"type": "clock/2", "kind": "paced", "epoch_wall_ns": 0, "rtf": 1e9})
+    with pytest.raises(m.DecodeError):
+        m.decode(bad_rtf, m.ClockInfo)

@@ -10,6 +10,7 @@ import pytest
 from fleet.cli import main
 from shoal import scenario as sc
 from tests.conftest import PAPER
+from tests.toml_writer import write
 
 
 def test_paper_scenario_is_control_md_section_4(paper_raw):
@@ -74,9 +75,9 @@ BAD_CASES = {
     "undefined path": (lambda r: _vehicle(r, "auv2").update(path="spiral"),
                        "vehicle.auv2.path", "not defined"),
     "non-positive coordination gain": (lambda r: r["coordination"].update(k=0.0),
-                                       "coordination.k", "> 0"),
+                                       "coordination.k", ">= 1e-06"),
     "negative path-following gain": (lambda r: r["path_following"].update(k=-0.2),
-                                     "path_following.k", "> 0"),
+                                     "path_following.k", ">= 1e-06"),
     "non-positive broadcast period": (lambda r: r["coordination"].update(broadcast_period_s=0),
                                       "coordination.broadcast_period_s", "> 0"),
     "non-positive outage period": (lambda r: r["channel"]["outage"].update(period_s=-10),
@@ -97,7 +98,7 @@ BAD_CASES = {
     "no vehicles": (lambda r: r.update(vehicle=[]), "vehicle", "length >= 1"),
     "unknown modem": (lambda r: r["channel"].update(modem="acme-9000"), "channel.modem", "unknown modem"),
     "bad modem parameter": (lambda r: r["channel"].update(modem_params={"bitrate_bps": -80}),
-                            "channel.modem_params.bitrate_bps", "> 0"),
+                            "channel.modem_params.bitrate_bps", ">= 1.0"),
     "unknown modem parameter": (lambda r: r["channel"].update(modem_params={"baud": 80}),
                                 "channel.modem_params.baud", "unknown modem parameter"),
     "bad field of a modem table": (lambda r: r["channel"].update(modem={"preset": "nanomodem-v3",
@@ -126,36 +127,7 @@ def test_bad_input_names_the_key_and_the_problem(raw, case):
 
 
 def _write(tmp_path, raw) -> str:
-    """Serialise a raw table back to TOML (small writer: the tests' only need)."""
-    import json
-
-    lines = []
-
-    def value(v):
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, dict):
-            return "{ " + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + " }"
-        if isinstance(v, list):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        return repr(v)
-
-    for k, v in raw.items():
-        if not isinstance(v, dict | list):
-            lines.append(f"{k} = {value(v)}")
-    for k, v in raw.items():
-        if isinstance(v, dict):
-            lines.append(f"[{k}]")
-            lines += [f"{a} = {value(b)}" for a, b in v.items()]
-        elif isinstance(v, list) and k == "vehicle":
-            for item in v:
-                lines.append("[[vehicle]]")
-                lines += [f"{a} = {value(b)}" for a, b in item.items()]
-    path = tmp_path / "s.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return str(path)
+    return str(write(tmp_path / "s.toml", raw))
 
 
 @pytest.mark.parametrize("case", ["unknown key", "wrong type", "unknown neighbour id",
