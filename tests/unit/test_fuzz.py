@@ -176,6 +176,41 @@ def test_channel_set_checks_values_before_asking_netem(assignments):
     assert_clean(rc, lines, allow_runtime=("no netem",))
 
 
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    from fleet.runner import run
+
+    out = tmp_path_factory.mktemp("fuzz") / "short.mcap"
+    run(sc.load(PAPER, ["clock.duration_s=5"]), out)
+    return out
+
+
+@settings(max_examples=40, derandomize=True, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(command=st.sampled_from(["analyze", "recover", "replay"]),
+       values=st.lists(NUMBERS, min_size=3, max_size=3),
+       flags=st.lists(st.sampled_from(["--after-s", "--json", "--quiet", "--plots", "--out", "--save"]),
+                      max_size=3),
+       which=st.sampled_from(["good", "missing", "not mcap"]))
+def test_any_offline_command_line_is_taken_or_refused_in_one_line(recording, tmp_path, command, values,
+                                                                   flags, which):
+    path = {"good": recording, "missing": tmp_path / "nope.mcap", "not mcap": PAPER}[which]
+    argv = [command, str(path)]
+    for flag, value in zip(flags, values, strict=False):
+        if flag in ("--json", "--quiet"):
+            argv.append(flag)
+        elif flag in ("--plots", "--out", "--save"):       # a file or folder: odd names, somewhere safe
+            argv += [flag, str(tmp_path / (value.replace("/", "_") or "x"))]
+        else:
+            argv += [flag, value]
+    if command == "recover" and "--out" not in argv:
+        argv += ["--out", str(tmp_path / "fixed.mcap")]
+    if command == "replay" and "--save" not in argv:
+        argv += ["--save", str(tmp_path / "r.rrd")]        # never --web-port: it serves until Ctrl-C
+    rc, lines = outcome(argv)
+    assert_clean(rc, lines)
+
+
 # -- what the fuzzer found, kept as regression tests ------------------------------------------
 
 @pytest.mark.parametrize("override, key", [
