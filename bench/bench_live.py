@@ -40,7 +40,7 @@ from fleet.commands.up import free_port  # noqa: E402
 from shoal import messages as m  # noqa: E402
 from shoal.frame import CoordFrame, encode_frame  # noqa: E402
 from shoal.keys import Keys  # noqa: E402
-from shoal.pacing import fetch_clock  # noqa: E402
+from shoal.pacing import PacedClock, fetch_clock  # noqa: E402
 from shoal.zbus import ZenohBus, ZenohSettings  # noqa: E402
 from viz.mcap_io import read_recording  # noqa: E402
 
@@ -222,8 +222,9 @@ def bench_hop(tmp: Path, quick: bool) -> None:
         with ZenohBus(ZenohSettings(connect=[ep, relay_ep])) as bus:
             clock = None
             for _ in range(50):
-                clock = fetch_clock(bus, keys.clock, 0.5)
-                if clock:
+                info = fetch_clock(bus, keys.clock, 0.5)
+                if info:
+                    clock = PacedClock(info)
                     break
             got: dict[int, float] = {}
             cond = threading.Condition()

@@ -17,8 +17,8 @@ final. In a discrete or lockstep run the premise is exact. A paced netem ticks w
 frame comes, at ``now + lead_ns`` (its lookahead), and counts where the premise failed:
 ``submitted_late`` (a frame sent before a horizon already used to release deliveries
 whose fate it could have changed: only channels with collisions, half-duplex or TDMA)
-and ``released_late`` (a delivery published more than a step after its arrival time: the
-receiver may have used it late).
+and ``released_late`` (a delivery published when its receiver's nav says it has already
+stepped past the arrival: it will use it late).
 
 Geometry: a frame sent at t_tx sees every vehicle where its latest nav at or before t_tx
 put it, whenever that nav arrived, so the fates and delays of range-dependent channels
@@ -68,18 +68,24 @@ class NetemNode:
         self._horizon_used = 0                        # the latest known-horizon a release relied on
         self._topology_period_ns = topology_period_ns
         self._next_topology_ns = 0
-        self._subs = [
-            bus.subscribe(keys.all_tx, self._on_tx),
-            bus.subscribe(keys.all_nav, self._on_nav),
-            bus.subscribe(keys.all_announce, self._on_announce),
-            bus.subscribe(keys.netem_control, self._on_control),
-            bus.subscribe(keys.all_diverged, self._on_diverged),
-        ]
+        # One subscription for every input, dispatched here by kind: Zenoh keeps one
+        # publisher's messages in order on one subscription, not across subscriptions (each
+        # runs on a thread of its own). So a vehicle's frame always comes before its later
+        # nav, and the fleet's progress netem reads from nav never outruns a frame it holds.
+        self._dispatch = {"tx": self._on_tx, "nav": self._on_nav, "announce": self._on_announce,
+                          "control": self._on_control, "diverged": self._on_diverged}
+        self._subs = [bus.subscribe(keys.everything, self._on_message)]
+        self.released: Counter = Counter()           # deliveries published, per receiver (this life)
         self._own_presence = presence is None
         self.presence = presence or Presence(bus, keys)
         self._token = bus.declare_token(keys.alive("netem", "netem"))
 
     # -- callbacks: decode, check, enqueue ------------------------------------------
+    def _on_message(self, key: str, payload: bytes) -> None:
+        handler = self._dispatch.get(self.keys.classify(key)[0])
+        if handler is not None:        # everything else (its own output, others' stats) is not input
+            handler(key, payload)
+
     def _on_tx(self, key: str, payload: bytes) -> None:
         kind, vid = self.keys.classify(key)
         msg = m.decode_counted(payload, m.AcommsTx, self._rejected, "tx_decode")
@@ -140,6 +146,13 @@ class NetemNode:
                 continue
             self._nav.setdefault(vid, []).append((msg.t_ns, msg.position_m))
 
+    def progress_ns(self) -> int | None:
+        """The simulation time of the slowest live vehicle, by its latest nav (None: none yet)."""
+        self._take_nav()
+        alive = self.presence.ids("agent")
+        latest = [track[-1][0] for vid, track in self._nav.items() if vid in alive and track]
+        return min(latest) if latest else None
+
     def positions_at(self, t_ns: int, vids) -> dict[str, tuple[float, float, float]]:
         """Each of ``vids`` where its latest nav at or before ``t_ns`` put it (if known)."""
         out = {}
@@ -185,6 +198,12 @@ class NetemNode:
             if self.members.get((role, ident)) == alive or (role, ident) == ("netem", "netem"):
                 continue
             self.members[(role, ident)] = alive
+            if role == "agent" and not alive:
+                self._nav.pop(ident, None)     # where it was is no longer where anyone is
+            elif role == "agent":
+                # a new life counts its deliveries from 0 (it subscribes before it declares
+                # its token, so it receives every one counted from then on)
+                self.released.pop(ident, None)
             self.bus.publish(self.keys.events, m.encode(m.Membership(
                 t_ns=max(t_ns, 0), role=role, vehicle_id=ident, change="joined" if alive else "lost")))
 
@@ -222,12 +241,13 @@ class NetemNode:
         released = self.channel.release(known)
         if released:
             self._horizon_used = max(self._horizon_used, known)
-            late_before = t_ns - self.dt_ns
             for rx, ev in released:
                 if rx is not None:
-                    if rx.t_ns < late_before:
+                    track = self._nav.get(rx.vehicle_id)
+                    if track and track[-1][0] > rx.t_ns:     # the receiver is already past it
                         self.released_late += 1
                     publish(self.keys.rx(rx.vehicle_id), m.encode(rx))
+                    self.released[rx.vehicle_id] += 1
                 publish(events_key, m.encode(ev))
         self._trim_history(known - HISTORY_SLACK_NS)
 

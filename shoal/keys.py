@@ -84,6 +84,10 @@ class Keys:
         return f"{ROOT}/{self.fleet}/netem/control"
 
     @property
+    def progress(self) -> str:
+        return f"{ROOT}/{self.fleet}/netem/progress"
+
+    @property
     def netem_stats(self) -> str:
         return f"{ROOT}/{self.fleet}/netem/stats"
 
@@ -166,6 +170,8 @@ class Keys:
             return "netem_stats", None
         if rest == ["netem", "control"]:
             return "control", None
+        if rest == ["netem", "progress"]:
+            return "progress", None
         if rest == ["clock"]:
             return "clock", None
         if rest == ["lockstep", "window"]:

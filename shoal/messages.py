@@ -170,9 +170,11 @@ ClockKind = Literal["paced", "lockstep"]
 class ClockInfo(Message, tag="clock/2"):
     """The fleet's clock, served by netem and by every process that follows it.
 
-    ``paced``: t_sim = (wall_ns - epoch_wall_ns) x rtf. ``lockstep``: netem grants windows of
-    at most ``window_ns`` of simulation time; ``t_ns`` is where the fleet is (the start of
-    the window it is in, or the end of the last one it finished)."""
+    ``paced``: t_sim = (wall_ns - epoch_wall_ns) x rtf; ``window_ns``, when set: netem
+    publishes the fleet's ``Progress`` and a vehicle runs at most that far ahead of the
+    slowest. ``lockstep``: netem grants windows of at most ``window_ns`` of simulation time;
+    ``t_ns`` is where the fleet is (the start of the window it is in, or the end of the last
+    one it finished)."""
 
     kind: ClockKind
     epoch_wall_ns: int = 0
@@ -201,6 +203,20 @@ class Window(Message, tag="window/1"):
     def t_ns(self) -> int:
         """A window is stamped by its start (its log time in a recording)."""
         return self.t0_ns
+
+
+class Progress(Message, tag="progress/1"):
+    """Paced: where the slowest live vehicle is (``t_ns``, from the nav netem receives), and
+    how far ahead of it a vehicle may run (``lead_ns``: the channel's smallest delay, less a
+    margin), so that no frame can reach a vehicle that has already stepped past its arrival.
+    A vehicle applies it once it has received the deliveries ``released`` counts for it.
+    Published by netem on ``shoal/<fleet>/netem/progress``; a vehicle that has not heard it
+    for a second runs free (netem gone: the fleet goes on)."""
+
+    t_ns: NonNegInt
+    lead_ns: NonNegInt
+    released: dict[VehicleId, NonNegInt] = {}   # deliveries published to each vehicle so far:
+    #                                              one applies a progress once it holds its own
 
 
 class Done(Message, tag="done/1"):
@@ -236,11 +252,11 @@ class Stats(Message, tag="stats/1"):
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     Nav, AcommsTx, AcommsRx, ChannelEvent, Membership, Announce, Topology, ClockInfo, Stats,
-    ChannelSet, ChannelChange, Window, Done, Diverged,
+    ChannelSet, ChannelChange, Window, Done, Diverged, Progress,
 )
 AnyMessage = (
     Nav | AcommsTx | AcommsRx | ChannelEvent | Membership | Announce | Topology | ClockInfo | Stats
-    | ChannelSet | ChannelChange | Window | Done | Diverged
+    | ChannelSet | ChannelChange | Window | Done | Diverged | Progress
 )
 EventMessage = ChannelEvent | Membership | ChannelChange
 

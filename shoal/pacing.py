@@ -24,8 +24,10 @@ class PacedClock:
         self.rtf = info.rtf
 
     @classmethod
-    def starting_in(cls, delay_s: float, rtf: float) -> PacedClock:
-        return cls(m.ClockInfo(kind="paced", epoch_wall_ns=time.time_ns() + int(delay_s * 1e9), rtf=rtf))
+    def starting_in(cls, delay_s: float, rtf: float, lead_ns: int | None = None) -> PacedClock:
+        """A new clock ``delay_s`` from now; ``lead_ns``: the bounded lag (see ``ClockInfo``)."""
+        return cls(m.ClockInfo(kind="paced", epoch_wall_ns=time.time_ns() + int(delay_s * 1e9), rtf=rtf,
+                               window_ns=lead_ns))
 
     def now_ns(self) -> int:
         """Simulation time now (negative before the epoch)."""

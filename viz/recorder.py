@@ -30,6 +30,7 @@ KIND_TYPES = {
     "window": m.Window,
     "done": m.Done,
     "diverged": m.Diverged,
+    "progress": m.Progress,
 }
 
 

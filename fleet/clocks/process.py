@@ -11,7 +11,7 @@ from collections import Counter
 
 from fleet.clocks.live import ClockRefused, Outcome, await_clock, running_clock
 from fleet.clocks.lockstep import LockstepCoordinator, LockstepParticipant
-from fleet.clocks.paced import PacedDriver
+from fleet.clocks.paced import PacedDriver, lag_lead_ns
 from shoal.pacing import PacedClock
 
 START_DELAY_S = 0.5     # a new paced clock starts this far ahead, so every vehicle steps from t = 0
@@ -72,4 +72,4 @@ def _own_paced_clock(comp, bus, scn, stop, log, rtf, wait_for, require, ready_ti
         log(f"netem: joined the running clock (rtf {clock.rtf:g}, t = {clock.now_ns() * 1e-9:.1f} s)")
         return clock
     log(f"netem: clock starts, rtf {rtf:g}")
-    return PacedClock.starting_in(START_DELAY_S, rtf)
+    return PacedClock.starting_in(START_DELAY_S, rtf, lead_ns=lag_lead_ns(comp.medium.channel))

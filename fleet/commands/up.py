@@ -192,7 +192,9 @@ def run(args) -> int:
             if all(children[a].poll() is not None for a in agents):
                 break
             for name in ("netem", "record"):       # the viewer is optional: not in this list
-                if children[name].poll() is not None:
+                code = children[name].poll()
+                # a lockstep netem and recorder end by themselves at the end of the run
+                if code is not None and not (lockstep and code == 0):
                     print(f"\nshoal up: {name} exited early (code {children[name].returncode}); "
                           f"see {logs / (name + '.log')}", file=sys.stderr)
                     failed = True
