@@ -165,3 +165,23 @@ def test_netem_and_recorder_exit_by_themselves_at_the_end(live, tmp_path):
     assert {"netem", *IDS} <= finals
     for v in IDS:
         assert sum(1 for _, n in rec.of_type(m.Nav) if n.vehicle_id == v) == 600
+
+
+def test_paced_faster_than_the_machine_still_uses_every_frame_on_time(tmp_path):
+    """At rtf 400 this 2-core machine cannot keep the wall clock (nearly every step starts
+    late); the bounded lag keeps every vehicle within the channel's delay of the slowest,
+    so the run still equals the in-process one, sample by sample."""
+    out = tmp_path / "fast.mcap"
+    proc = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "up", str(PAPER), "--rtf", "400", "--duration-s", "300",
+         "--out", str(out), "--no-view", "--no-analyze"],
+        capture_output=True, text=True, timeout=120, cwd=ROOT, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    sim_out = tmp_path / "sim.mcap"
+    run(sc.load(PAPER, ["clock.duration_s=300"]), sim_out)
+    live, ref = read_recording(out), read_recording(sim_out)
+    navs = lambda r: sorted((n.vehicle_id, n.t_ns, n) for _, n in r.of_type(m.Nav))  # noqa: E731
+    assert navs(live) == navs(ref)
+    finals = {s.id: s for _, s in live.of_type(m.Stats) if s.final and s.role == "agent"}
+    assert sum(s.counters["frames_used_late"] for s in finals.values()) == 0
+    assert sum(s.counters["steps_held"] for s in finals.values()) > 0       # the bound did its work
