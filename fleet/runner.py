@@ -67,10 +67,13 @@ def _fleet_speed(nodes, gamma_at_tail: dict[str, float], span_ns: int) -> float:
 def run(
     scn: sc.Scenario, out: str | Path | None, *, scenario_toml: str = "",
     progress: Progress | None = None, progress_every: int = 200, foxglove: bool = True,
+    bus: MemoryBus | None = None, observe: Callable[[int, int, list], None] | None = None,
 ) -> RunResult:
     """Run ``scn`` to ``clock.duration_s``; record to ``out`` (MCAP) unless None, with
-    Foxglove's channels beside shoal's unless ``foxglove`` is false."""
-    bus = MemoryBus()
+    Foxglove's channels beside shoal's unless ``foxglove`` is false. ``bus``: a
+    ``MemoryBus`` the caller has already subscribed to (``fleet.trace``); ``observe(k, t_ns,
+    vehicle_nodes)``: called before each step, with every vehicle's state at ``t_ns``."""
+    bus = MemoryBus() if bus is None else bus
     writer = open_recording(out, scn, scenario_toml, "shoal sim") if out is not None else None
     comp = compose(scn, bus, medium=True, vehicles=scn.ids(), recorder=writer, foxglove=foxglove)
     netem, nodes = comp.medium, comp.vehicles
@@ -83,6 +86,8 @@ def run(
     gamma_at_tail: dict[str, float] = {}
 
     def on_step(k: int, t: int) -> None:
+        if observe is not None:
+            observe(k, t, nodes)
         if k == tail_from:
             gamma_at_tail.update({n.vehicle.id: n.vehicle.gamma for n in nodes})
 
