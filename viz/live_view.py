@@ -24,21 +24,31 @@ import rerun as rr
 
 from shoal import scenario as sc
 from shoal.keys import Keys
-from viz.live_ring import DRAW_PERIOD_S, RING, TelemetryRing
+from viz.live_ring import RING, TelemetryRing
 from viz.rerun_bridge import Bridge, blueprint, log_batch, log_to
+
+# A batch a second. Rerun's server keeps every chunk it was sent and replays them all to a
+# page opened later, and the web viewer's cost is mostly per chunk (a batch sends one per
+# entity: ~20 for three vehicles). Measured (paper run at rtf 5, page opened at 300 s of
+# simulation time, headless Chromium with software WebGL, two shared cores): at 0.1 s the
+# page ingested ~4 s of simulation per second and never caught up (the issue's "96.7 s
+# latency"); at 0.5 s ~8; at 1.0 s ~13, so it caught up with the fleet 45 s after opening
+# and then followed it within ~5 s. A live view a second behind is the price.
+LIVE_BATCH_S = 1.0
 
 
 class ViewerNode:
     """The viewer as a role (``shoal.roles``): callbacks fill a bounded ring buffer; ``tick``
     draws what came as one batch (repeating samples sent as columns). Drivers tick it at
-    most every ``min_period_s`` of wall time: one Rerun call per message costs far more
-    than one per batch (the compose demo at rtf 5: the viewer took 69 % of a core drawing
-    message by message, 20 % in batches)."""
+    most every ``min_period_s`` of wall time (``LIVE_BATCH_S``): one Rerun call per message
+    costs far more than one per batch (the compose demo at rtf 5: the viewer took 69 % of a
+    core drawing message by message, 20 % in batches), and a page opened late replays
+    every chunk sent."""
 
     kind = "viewer"
     id = "viewer"
     stepped = False
-    min_period_s = DRAW_PERIOD_S
+    min_period_s = LIVE_BATCH_S
 
     def __init__(self, bus, keys: Keys, stream: rr.RecordingStream, scn: sc.Scenario | None,
                  ring: int = RING, log=None) -> None:

@@ -126,7 +126,7 @@ class Bridge:
         ]
         if nav.t_ns % TRAIL_EVERY_NS < TRAIL_WINDOW_NS:
             out.append((f"world/trails/{vid}", rr.LineStrips3D([list(trail)], colors=[c], radii=0.03), False))
-            out.append(("world/fleet", self._fleet_box(), False))
+            out += self._fleet_frame()
         self.gamma[vid] = (nav.t_ns, nav.gamma, nav.gamma_dot)
         for a, b in self._pairs_of(vid):
             if (a, b) not in self._styled:   # a pair: the mean of its two vehicles' colours
@@ -141,13 +141,15 @@ class Bridge:
             out.append((f"timeseries/coordination/{a}-{b}", err, False))
         return out
 
-    def _fleet_box(self):
-        """An invisible box around the fleet (and a margin): what the camera tracks, so the
-        default view frames the vehicles as they move, not the whole of their paths."""
+    def _fleet_frame(self) -> list[tuple[str, object, bool]]:
+        """What the camera tracks: a frame at the centre of the fleet (Rerun's eye follows an
+        entity's transform, not its extent: a box at the world origin kept the camera on the
+        helix axis), with a hidden box of the fleet's extent and a margin inside it."""
         pts = np.array(list(self.positions.values()))
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         half = np.maximum((hi - lo) / 2 + FLEET_MARGIN_M, FLEET_MARGIN_M)
-        return rr.Boxes3D(centers=[(lo + hi) / 2], half_sizes=[half])
+        return [("world/fleet", rr.Transform3D(translation=(lo + hi) / 2), False),
+                ("world/fleet", rr.Boxes3D(centers=[(0.0, 0.0, 0.0)], half_sizes=[half]), False)]
 
     def _pairs_of(self, vid: str):
         """Pairs drawn: all of them up to ALL_PAIRS_UP_TO vehicles; beyond, neighbours only
@@ -181,18 +183,33 @@ class Bridge:
 FLEET_MARGIN_M = 6.0                     # the tracked box: the fleet's extent and this much around
 
 
+def first_eye(scn: sc.Scenario) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Where the camera starts: looking at the centre of the vehicles' start positions, from
+    above and to the south-west (NED: up is -z), at 12 m or 0.8 times the fleet's extent if
+    larger (the paper's fleet, 14 m across, then fills a quarter of the 3-D view in headless
+    Chromium at 1280 x 800 and its 1.6 m bodies are visible boxes; the eye then follows
+    ``world/fleet`` at that distance)."""
+    pts = np.array([v.start_position_m for v in scn.vehicle], dtype=float)
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = (lo + hi) / 2
+    distance = max(12.0, 0.8 * float(np.linalg.norm(hi - lo)))
+    offset = np.array([-1.0, -1.0, -0.8]) / np.linalg.norm([-1.0, -1.0, -0.8]) * distance
+    return tuple(centre.tolist()), tuple((centre + offset).tolist())
+
+
 def blueprint(scn: sc.Scenario | None = None, *, live: bool = False):
     """The first screen: the 3-D world beside the time series that tell the story.
 
-    With a scenario the camera tracks ``world/fleet``, a hidden box around the vehicles (the
+    With a scenario the camera tracks ``world/fleet``, a frame at the centre of the vehicles (the
     fleet in view as it moves, not specks in a frame sized by the paths); ``live``: the time panel follows the
     latest data, so a page opened mid-run shows now, not t = 0 (the user can still scrub)."""
     import rerun.blueprint as rrb
 
     eye = None
     if scn is not None and scn.vehicle:
+        target, position = first_eye(scn)
         eye = rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, tracking_entity="world/fleet",
-                                eye_up=(0.0, 0.0, -1.0))
+                                position=position, look_target=target, eye_up=(0.0, 0.0, -1.0))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(origin="world", name="fleet (NED)", eye_controls=eye,

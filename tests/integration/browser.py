@@ -27,10 +27,12 @@ def chromium() -> str | None:
 
 
 def screenshot(url: str, out_png: str, ready: Callable[[bytes], bool], timeout_s: float = 150.0,
-               size=(1280, 800)) -> float:
+               size=(1280, 800), before_capture: Callable[[], None] | None = None) -> float:
     """Capture ``url`` until ``ready(png)`` holds; write that picture to ``out_png`` and
     return the seconds it took. On the deadline the last picture is written and
-    ``TimeoutError`` raised, so a failing test leaves the picture to look at."""
+    ``TimeoutError`` raised, so a failing test leaves the picture to look at.
+    ``before_capture()`` is called just before each capture is asked for (a software-rendered
+    capture takes up to a second: what the picture shows is compared with that moment)."""
     port = free_port()
     profile = tempfile.mkdtemp(prefix="shoal-chromium-")
     proc = subprocess.Popen(
@@ -70,6 +72,8 @@ def screenshot(url: str, out_png: str, ready: Callable[[bytes], bool], timeout_s
         shots = 0
         png: bytes | None = None
         while True:
+            if before_capture is not None:
+                before_capture()
             reply = call("Page.captureScreenshot", format="png")
             if "result" in reply:        # not while the page is still being replaced
                 png = base64.b64decode(reply["result"]["data"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import shutil
 import signal
 import subprocess
 import sys
@@ -105,6 +106,85 @@ def test_headless_chromium_renders_the_fleet(tmp_path):
     h, w = img.shape[:2]
     assert w == 1280 and h > 500
     assert drawn(shot.read_bytes())
+
+
+def read_time_field(png: bytes) -> float | None:
+    """The seconds in the time panel's field (bottom right: "+186.5s"), read by tesseract.
+    Only the integer part is trusted: the field's last digit and its "s" are often confused."""
+    import re
+
+    from PIL import Image, ImageOps
+
+    img = Image.open(io.BytesIO(png)).convert("L")
+    w, h = img.size
+    field = img.crop((w - 185, h - 26, w - 12, h - 8))
+    field = field.resize((field.width * 5, field.height * 5), Image.LANCZOS)
+    field = field.point(lambda v: 255 if v > 150 else 0)
+    buf = io.BytesIO()
+    ImageOps.expand(field, border=20, fill=255).save(buf, format="PNG")
+    text = subprocess.run(["tesseract", "stdin", "stdout", "--psm", "7", "-c",
+                           "tessedit_char_whitelist=+-0123456789.ms"], input=buf.getvalue(),
+                          capture_output=True, timeout=30, check=False).stdout.decode()
+    found = re.search(r"\+(\d+)\.", text)
+    return float(found.group(1)) if found else None
+
+
+@pytest.mark.skipif(chromium() is None or shutil.which("tesseract") is None,
+                    reason="needs Debian's chromium and tesseract-ocr (.ci/run installs both)")
+def test_a_page_opened_late_follows_the_fleet(tmp_path):
+    """The issue's case: `shoal up` at rtf 5, the page opened when the fleet is well into its
+    run. The page replays what the server kept and then follows: its time cursor comes within
+    10 s of simulation time of the fleet's clock (the newest nav sample on the bus)."""
+    import threading
+
+    from shoal import messages as m
+    from shoal.zbus import ZenohBus, ZenohSettings
+
+    web, grpc = free_port(), free_port()
+    log = tmp_path / "up.log"
+    with open(log, "w") as fh:
+        argv = ["up", str(PAPER), "--rtf", "5", "--no-analyze", "--web-port", str(web),
+                "--grpc-port", str(grpc),
+                "--out", str(tmp_path / "up.mcap")]
+        p = subprocess.Popen([sys.executable, "-m", "fleet.cli", *argv], stdout=fh, stderr=subprocess.STDOUT,
+                             cwd=ROOT)
+    bus = None
+    try:
+        endpoint = wait_for_line(p, log, "netem on tcp/", 60).split("netem on ")[1].split(";")[0]
+        url = wait_for_line(p, log, "watch it at http://", 60).split("watch it at ")[1].split()[0]
+        newest = [0]
+        moved = threading.Event()
+
+        def on_nav(_key, payload):
+            newest[0] = max(newest[0], m.decode(payload, m.Nav).t_ns)
+            if newest[0] >= 150e9:
+                moved.set()
+
+        bus = ZenohBus(ZenohSettings(connect=[endpoint]))
+        bus.subscribe("shoal/paper/*/nav", on_nav)
+        assert moved.wait(120), f"the fleet did not reach 150 s: newest nav at {newest[0] * 1e-9:.1f} s"
+        readings: list[tuple[float, float | None]] = []
+        at_capture = [0.0]
+
+        def following(png: bytes) -> bool:
+            cursor, fleet = read_time_field(png), at_capture[0]
+            readings.append((fleet, cursor))
+            return cursor is not None and abs(fleet - cursor) <= 10.0
+
+        def before_capture() -> None:
+            at_capture[0] = newest[0] * 1e-9
+
+        opened = newest[0] * 1e-9
+        took = screenshot(url, str(tmp_path / "late.png"), ready=following, timeout_s=180,
+                          before_capture=before_capture)
+        print(f"page opened at {opened:.0f} s of the fleet's time; following after {took:.0f} s: "
+              f"{readings[-3:]}")
+        assert p.poll() is None, "the fleet ended before the page caught up"
+    finally:
+        if bus is not None:
+            bus.close()
+        p.send_signal(signal.SIGINT)
+        p.wait(timeout=60)
 
 
 def test_the_web_viewer_runs_with_analytics_off():

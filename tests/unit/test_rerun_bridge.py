@@ -180,15 +180,34 @@ def test_the_live_blueprint_follows_the_latest_time_and_tracks_the_fleet(paper_r
         assert values["EyeControls3D:tracking_entity"] == "world/fleet"
 
 
-def test_the_camera_tracks_a_box_around_the_whole_fleet(paper_raw):
+def test_the_camera_tracks_a_frame_at_the_centre_of_the_fleet(paper_raw):
+    """Rerun's eye follows an entity's transform: ``world/fleet`` is a frame at the centre of
+    the vehicles (with a hidden box of their extent in it), redrawn once a second."""
     b = Bridge(sc.from_raw(paper_raw))
-    boxes = []
+    frames, boxes = [], []
     for t in (0, 100_000_000, 1_000_000_000):
         for i, v in enumerate(("auv1", "auv2", "auv3")):
-            n = msgspec.structs.replace(nav(v, t, 80.0), position_m=(1.0, 2.0, 5.0 * i))
-            boxes += [a for p, a, _ in b.feed(n) if p == "world/fleet"]
-    assert len(boxes) == 2 * 3               # with the trails: once a second (t = 0 and 1 s), per nav
-    last = boxes[-1]
-    centre = last.centers.as_arrow_array()[0].as_py()
-    half = last.half_sizes.as_arrow_array()[0].as_py()
-    assert centre == [1.0, 2.0, 5.0] and half == [6.0, 6.0, 5.0 + 6.0]       # the fleet and 6 m around
+            n = msgspec.structs.replace(nav(v, t, 80.0), position_m=(1.0, 2.0 + i, 5.0 * i))
+            for p, a, _ in b.feed(n):
+                if p == "world/fleet":
+                    (frames if isinstance(a, rr.Transform3D) else boxes).append(a)
+    assert len(frames) == len(boxes) == 2 * 3      # with the trails: once a second (t = 0 and 1 s), per nav
+    centre = frames[-1].translation.as_arrow_array()[0].as_py()
+    assert centre == [1.0, 3.0, 5.0]
+    assert boxes[-1].centers.as_arrow_array()[0].as_py() == [0.0, 0.0, 0.0]
+    assert boxes[-1].half_sizes.as_arrow_array()[0].as_py() == [6.0, 6.0 + 1.0, 5.0 + 6.0]   # and 6 m around
+
+
+def test_the_camera_starts_near_the_fleet(paper_raw):
+    """Not at the scene's bounds (the whole of the paths): 12 m from the centre of the start
+    positions, above it (NED: up is -z), looking at it."""
+    import numpy as np
+
+    from viz.rerun_bridge import first_eye
+
+    scn = sc.from_raw(paper_raw)
+    target, position = first_eye(scn)
+    starts = np.array([v.start_position_m for v in scn.vehicle])
+    assert np.allclose(target, (starts.min(axis=0) + starts.max(axis=0)) / 2)
+    offset = np.array(position) - np.array(target)
+    assert abs(np.linalg.norm(offset) - 12.0) < 1e-9 and offset[2] < 0
