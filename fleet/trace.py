@@ -58,8 +58,9 @@ class Trace:
         return self.delivered / len(self.fates) if self.fates else float("nan")
 
 
-def collect(scn: sc.Scenario) -> Trace:
-    """Run ``scn`` in process (the scalar engine, no recording) and return its trace."""
+def collect(scn: sc.Scenario, out=None, scenario_toml: str = "") -> Trace:
+    """Run ``scn`` in process (the scalar engine) and return its trace; with ``out``, record
+    the run to that MCAP too (``shoal sim``'s recording, ``scenario_toml`` attached)."""
     from fleet.runner import run
 
     ids = tuple(scn.ids())
@@ -94,7 +95,7 @@ def collect(scn: sc.Scenario) -> Trace:
     keys = Keys(scn.fleet.name)
     bus.subscribe(keys.all_nav, on_nav)
     bus.subscribe(keys.events, on_event)
-    res = run(scn, None, bus=bus, observe=observe)
+    res = run(scn, out, scenario_toml=scenario_toml, bus=bus, observe=observe)
     return Trace(
         ids=ids, hears={k: list(v) for k, v in scn.hears().items()}, v_L=scn.fleet.speed,
         dt_s=scn.clock.dt_s, duration_s=res.sim_s, t_ns=np.arange(n, dtype=np.int64) * nav_ns,

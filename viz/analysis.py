@@ -211,7 +211,7 @@ def _presence(rec: Recording, series: dict[str, VehicleSeries], order: list[str]
     }
 
 
-def _speed(s: VehicleSeries) -> tuple[float, float]:
+def speed_last_fifth(s: VehicleSeries) -> tuple[float, float]:
     """gamma covered over the last fifth of the time ``s`` was present, over that time
     (gaps left out: a vehicle that came back may have started again); and where that
     window starts. Sample-aligned: each piece starts at its first sample in the window."""
@@ -301,7 +301,7 @@ def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
     v_L = scn.fleet.speed
     speeds, windows = {}, {}
     for vid in order:
-        speeds[vid], start = _speed(series[vid])
+        speeds[vid], start = speed_last_fifth(series[vid])
         windows[vid] = [_r(start, 3), _r(float(series[vid].t_s[-1]), 3)]
     fleet_speed = float(np.mean(list(speeds.values())))
 

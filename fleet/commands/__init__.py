@@ -13,9 +13,10 @@ from fleet.commands import (
     replay,
     router,
     sim,
+    sweep,
     up,
     view,
 )
 
 # the order of ``shoal --help``
-ALL = (sim, up, netem, agent, modem, record, view, channel, router, certs, analyze, replay, recover)
+ALL = (sim, sweep, up, netem, agent, modem, record, view, channel, router, certs, analyze, replay, recover)

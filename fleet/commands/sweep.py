@@ -1,0 +1,158 @@
+"""``shoal sweep``: a scenario over a grid of ``--set`` values and seeds, one deterministic run
+each, in parallel; a table of metrics (CSV, parquet), a summary and plots."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from pathlib import Path
+
+from fleet.common import EXIT_OK, InputError, Parser, float_arg
+
+EXIT_INTERRUPTED = 130
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
+    return value
+
+
+def register(sub) -> None:
+    p: Parser = sub.add_parser(
+        "sweep", help="run a scenario over a grid of values and seeds, in parallel: a table and plots",
+        description="Run SCENARIO once for every combination of the --grid values and every seed, each "
+        "run deterministic and in process as `shoal sim` runs it (no recording unless --record). "
+        "Writes DIR/runs.csv and DIR/runs.parquet (one row per run: the grid values, seed, "
+        "settle_1_s, settle_01_s, final_error, fleet_speed, speed_ratio, delivery_ratio, "
+        "max_path_error_m, wall_s, status = ok or the error, config), prints a summary (each point "
+        "over its seeds) and draws DIR/lines.png (and DIR/heatmap.png for two keys). Every point "
+        "is validated before any run starts. Resumable: the same command again runs only the rows "
+        "missing (Ctrl-C keeps the rows done).",
+    )
+    p.add_argument("scenario", metavar="SCENARIO", nargs="?", help="scenario TOML (or give --spec)")
+    p.add_argument("--spec", metavar="FILE",
+                   help="a sweep file (scenarios/sweeps/*.toml): scenario, set, grid, seeds, out, reference")
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=VALUES",
+                   help="sweep a --set key over a list (channel.latency_s=0,2.5,5; coordination.law=eq6,"
+                   "stamped) or a range START:STOP:COUNT (0:10:11: 11 points, both ends); repeatable: "
+                   "every combination is run")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario value for every run (as shoal sim --set; repeatable)")
+    p.add_argument("--seeds", type=_positive_int, metavar="N",
+                   help="seeds per point: the scenario's seed, seed+1, ..., seed+N-1 (default 1)")
+    p.add_argument("--out", "-o", metavar="DIR",
+                   help="the sweep's folder (required unless the spec names one)")
+    p.add_argument("--workers", type=_positive_int, metavar="N",
+                   help="local processes (default: every core of this machine; 1 runs in this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on a Dask distributed cluster, e.g. tcp://HOST:8786 (pip install "
+                   "'shoal[cluster]'; its workers need shoal installed); same table as local")
+    p.add_argument("--record", action="store_true",
+                   help="record every run to DIR/recordings/<grid values>_seed=<N>.mcap (for shoal analyze)")
+    p.add_argument("--after-s", type=float_arg(strictly_positive=False), default=300.0, metavar="S",
+                   help="max_path_error_m is over t >= S of simulation time, as shoal analyze --after-s "
+                   "(default 300)")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="run again the rows whose status is an error (by default a rerun keeps them)")
+    p.add_argument("--no-plots", action="store_true", help="write no figures")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from fleet.progress import ProgressBar
+    from fleet.sweep import backends, report
+    from fleet.sweep.engines import ENGINES, UnitContext
+    from fleet.sweep.grid import GridError, expand, from_args, from_spec
+    from fleet.sweep.reference import FORMULAS
+    from fleet.sweep.table import Table
+
+    try:
+        if args.spec:
+            if args.scenario or args.grid:
+                raise InputError("--spec names the scenario and the grid: give neither SCENARIO nor --grid")
+            sweep = from_spec(args.spec)
+            sweep.overrides += args.overrides
+        else:
+            if not args.scenario:
+                raise InputError("give SCENARIO and at least one --grid KEY=VALUES, or --spec FILE")
+            if not args.grid:
+                raise InputError("no --grid KEY=VALUES: nothing to sweep "
+                                 "(e.g. --grid channel.latency_s=0:10:11)")
+            sweep = from_args(args.scenario, args.overrides, args.grid, 1)
+        if args.seeds is not None:
+            sweep.seeds = args.seeds
+        runs, scenarios = expand(sweep)
+    except GridError as exc:
+        raise InputError(str(exc)) from None
+    out = args.out or sweep.default_out
+    if not out:
+        raise InputError("--out DIR: where to write the sweep's table and plots")
+    out = Path(out)
+    reference = {p: {m: FORMULAS[name](scn) for m, name in sweep.reference.items()}
+                 for p, scn in scenarios.items()}
+
+    table = Table(out, sweep.keys, sweep.config_hash)
+    table.load()
+    todo = [r for r in runs if not table.done(r, args.retry_failed)]
+    record_dir = None
+    if args.record:
+        record_dir = out / "recordings"
+        try:
+            record_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            from fleet.common import cannot_write
+            raise cannot_write(record_dir, exc) from None
+    engine = "scalar"
+    _, per_unit = ENGINES[engine]
+    units = [todo[i:i + per_unit] for i in range(0, len(todo), per_unit)]
+    ctx = UnitContext(scenario_text=sweep.scenario_text, source=str(sweep.scenario_path), engine=engine,
+                      after_s=args.after_s, record_dir=str(record_dir) if record_dir else None,
+                      keys=tuple(sweep.keys))
+    if args.scheduler:
+        backend = backends.Dask(args.scheduler)
+    else:
+        backend = backends.Local(min(args.workers or backends.default_workers(), max(1, len(units))))
+    n_points = len(scenarios)
+    interrupted = False
+    try:
+        with backend:
+            print(f"sweep: {len(runs)} runs ({n_points} point{'s' if n_points != 1 else ''} x {sweep.seeds} "
+                  f"seed{'s' if sweep.seeds != 1 else ''}), {len(runs) - len(todo)} in {table.csv} already, "
+                  f"{len(todo)} to run on {backend.name}", file=sys.stderr, flush=True)
+            progress = None if args.quiet or not todo else ProgressBar(f"sweep {out.name}")
+            done = 0
+            with contextlib.closing(backend.map(units, ctx)) as results:
+                by_index = {r.index: r for r in todo}
+                for rows in results:
+                    for row in rows:
+                        table.add(by_index[row["index"]], row)
+                    done += len(rows)
+                    if progress is not None:
+                        progress(done, len(todo))
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        table.close()
+    rows = table.finish(runs)
+    lines = [f"table: {table.csv} ({len(rows)} of {len(runs)} rows)", table.write_parquet(rows)]
+    pts = report.points(sweep.keys, sweep.points(), sweep.seeds, rows, reference)
+    print(report.summary(sweep.keys, pts))
+    if not args.no_plots and not interrupted and rows:
+        files = report.write_plots(sweep.keys, sweep.grid, pts, out)
+        lines.append("plots: " + (", ".join(str(f) for f in files) if files
+                                  else "none (plots are drawn for one or two grid keys)"))
+    for line in lines:
+        print(line, file=sys.stderr)
+    if interrupted:
+        print(f"shoal sweep: interrupted with {len(rows)} of {len(runs)} runs in {table.csv}; "
+              "the same command again runs the rest", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK
