@@ -7,7 +7,7 @@ import contextlib
 import sys
 from pathlib import Path
 
-from fleet.common import EXIT_OK, InputError, Parser, float_arg
+from fleet.common import EXIT_OK, InputError, Parser, cannot_write, float_arg
 
 EXIT_INTERRUPTED = 130
 
@@ -99,48 +99,52 @@ def run(args) -> int:
     reference = {p: {m: FORMULAS[name](scn) for m, name in sweep.reference.items()}
                  for p, scn in scenarios.items()}
 
-    table = Table(out, sweep.keys, sweep.config_hash)
-    table.load()
-    todo = [r for r in runs if not table.done(r, args.retry_failed)]
-    record_dir = None
-    if args.record:
-        record_dir = out / "recordings"
-        try:
-            record_dir.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            from fleet.common import cannot_write
-            raise cannot_write(record_dir, exc) from None
-    engine = "scalar"
-    _, per_unit = ENGINES[engine]
-    units = [todo[i:i + per_unit] for i in range(0, len(todo), per_unit)]
-    ctx = UnitContext(scenario_text=sweep.scenario_text, source=str(sweep.scenario_path), engine=engine,
-                      after_s=args.after_s, record_dir=str(record_dir) if record_dir else None,
-                      keys=tuple(sweep.keys))
     if args.scheduler:
         backend = backends.Dask(args.scheduler)
     else:
-        backend = backends.Local(min(args.workers or backends.default_workers(), max(1, len(units))))
-    n_points = len(scenarios)
+        backend = backends.Local(args.workers or backends.default_workers())
+    engine = "scalar"       # the batched engine (fleet.batched) plugs in here: fleet.sweep.engines.ENGINES
+    _, per_unit = ENGINES[engine]
     interrupted = False
-    try:
-        with backend:
-            print(f"sweep: {len(runs)} runs ({n_points} point{'s' if n_points != 1 else ''} x {sweep.seeds} "
-                  f"seed{'s' if sweep.seeds != 1 else ''}), {len(runs) - len(todo)} in {table.csv} already, "
-                  f"{len(todo)} to run on {backend.name}", file=sys.stderr, flush=True)
-            progress = None if args.quiet or not todo else ProgressBar(f"sweep {out.name}")
-            done = 0
+    with backend:               # a Dask cluster is reached before the folder is touched
+        table = Table(out, sweep.keys, sweep.config_hash)
+        table.load()
+        todo = [r for r in runs if not table.done(r, args.retry_failed)]
+        record_dir = None
+        if args.record:
+            record_dir = out / "recordings"
+            try:
+                record_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise cannot_write(record_dir, exc) from None
+        units = [todo[i:i + per_unit] for i in range(0, len(todo), per_unit)]
+        ctx = UnitContext(scenario_text=sweep.scenario_text, source=str(sweep.scenario_path), engine=engine,
+                          after_s=args.after_s, record_dir=str(record_dir) if record_dir else None,
+                          keys=tuple(sweep.keys))
+        if isinstance(backend, backends.Local):
+            backend.workers = min(backend.workers, max(1, len(units)))
+            backend.name = f"local, {backend.workers} process{'es' if backend.workers > 1 else ''}"
+        n_points = len(scenarios)
+        print(f"sweep: {len(runs)} runs ({n_points} point{'s' if n_points != 1 else ''} x {sweep.seeds} "
+              f"seed{'s' if sweep.seeds != 1 else ''}), {len(runs) - len(todo)} in {table.csv} already, "
+              f"{len(todo)} to run on {backend.name}", file=sys.stderr, flush=True)
+        progress = None if args.quiet or not todo else ProgressBar(f"sweep {out.name}")
+        by_index = {r.index: r for r in todo}
+        done = 0
+        try:
             with contextlib.closing(backend.map(units, ctx)) as results:
-                by_index = {r.index: r for r in todo}
                 for rows in results:
                     for row in rows:
                         table.add(by_index[row["index"]], row)
                     done += len(rows)
                     if progress is not None:
                         progress(done, len(todo))
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        table.close()
+        except KeyboardInterrupt:
+            interrupted = True
+            if progress is not None and progress.tty:
+                progress.stream.write("\n")
+        finally:
+            table.close()
     rows = table.finish(runs)
     lines = [f"table: {table.csv} ({len(rows)} of {len(runs)} rows)", table.write_parquet(rows)]
     pts = report.points(sweep.keys, sweep.points(), sweep.seeds, rows, reference)
