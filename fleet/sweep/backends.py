@@ -81,7 +81,7 @@ class Dask:
             raise MissingExtra("--scheduler runs the sweep on a Dask cluster, and dask[distributed] is not "
                                "installed here: pip install 'shoal[cluster]'") from None
         try:
-            self.client = Client(self.address, timeout=self.timeout_s, set_as_default=False)
+            self.client = Client(self.address, timeout=self.timeout_s)
         except (OSError, TimeoutError, ValueError) as exc:
             raise InputError(f"--scheduler {self.address}: cannot reach the Dask scheduler "
                              f"within {self.timeout_s:g} s ({type(exc).__name__}: {exc})") from None
