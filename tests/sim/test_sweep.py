@@ -18,6 +18,7 @@ import pytest
 from fleet.cli import main
 from fleet.sweep.metrics import METRICS
 from tests.conftest import PAPER, ROOT
+from tests.readme_tables import printed, table
 
 SHORT = ["--set", "clock.duration_s=60"]
 GRID = ["--grid", "channel.latency_s=0,5", "--grid", "coordination.law=eq6,stamped"]
@@ -214,3 +215,21 @@ def test_the_eq6_reference_sweep_runs_at_v_L_over_1_plus_k_tau_eff(tmp_path):
         assert float(r["fleet_speed"]) == pytest.approx(v_L / (1 + k * tau_eff), rel=0.01), r
         assert float(r["delivery_ratio"]) == 1.0                     # no failures
     assert "fleet_speed expected" in stdout.splitlines()[0]
+    # the README's table of this sweep, figure by figure
+    shown = table("delay τ [s]")
+    assert [float(c[0]) for c in shown] == [float(r["channel.latency_s"]) for r in rows]
+    for (_, speed, formula, ratio), r in zip(shown, rows, strict=True):
+        expected = v_L / (1 + k * (float(r["channel.latency_s"]) + hold))
+        assert speed == printed(float(r["fleet_speed"]), speed)
+        assert formula == printed(expected, formula)
+        assert ratio == printed(float(r["fleet_speed"]) / expected, ratio)
+
+
+def test_without_pyarrow_the_csv_is_written_and_one_line_says_how_to_get_parquet(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "pyarrow", None)            # import pyarrow now raises ImportError
+    out = tmp_path / "s"
+    code, _, stderr = _run(["sweep", str(PAPER), "--grid", "coordination.k=0.1,0.2", "--set",
+                            "clock.duration_s=10", "--out", str(out), "--workers", "1", "-q", "--no-plots"])
+    assert code == 0, stderr
+    assert len(_rows(out / "runs.csv")) == 2 and not (out / "runs.parquet").exists()
+    assert "runs.parquet not written: it needs pyarrow, pip install 'shoal[sweep]'" in stderr
