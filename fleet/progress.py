@@ -7,8 +7,9 @@ import time
 
 
 class ProgressBar:
-    def __init__(self, label: str, stream=None, width: int = 30) -> None:
-        self.label, self.width = label, width
+    def __init__(self, label: str, stream=None, width: int = 30, unit: str | None = None) -> None:
+        """``unit``: also show the count done, e.g. ``7/21 runs``."""
+        self.label, self.width, self.unit = label, width, unit
         self.stream = stream if stream is not None else sys.stderr
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self.t0 = time.perf_counter()
@@ -18,11 +19,12 @@ class ProgressBar:
         frac = done / total if total else 1.0
         elapsed = time.perf_counter() - self.t0
         eta = elapsed / frac - elapsed if frac > 0 else 0.0
+        count = f"  {done}/{total} {self.unit}" if self.unit else ""
         if self.tty:
             n = int(frac * self.width)
             bar = "#" * n + "-" * (self.width - n)
             self.stream.write(
-                f"\r{self.label} [{bar}] {frac * 100:5.1f}%  {elapsed:5.1f} s  eta {eta:4.1f} s"
+                f"\r{self.label} [{bar}] {frac * 100:5.1f}%{count}  {elapsed:5.1f} s  eta {eta:4.1f} s"
             )
             if done >= total:
                 self.stream.write("\n")
@@ -31,5 +33,6 @@ class ProgressBar:
             decile = int(frac * 10)
             if decile != self._last_decile:
                 self._last_decile = decile
-                self.stream.write(f"{self.label} {decile * 10:3d}%  {elapsed:5.1f} s\n")
+                left = f"  eta {eta:.1f} s" if 0 < frac < 1 else ""
+                self.stream.write(f"{self.label} {decile * 10:3d}%{count}  {elapsed:5.1f} s{left}\n")
                 self.stream.flush()

@@ -112,7 +112,7 @@ def run(args) -> int:
         todo = [r for r in runs if not table.done(r, args.retry_failed)]
         record_dir = None
         if args.record:
-            record_dir = out / "recordings"
+            record_dir = out.resolve() / "recordings"     # absolute: Dask workers write there too
             try:
                 record_dir.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
@@ -128,7 +128,7 @@ def run(args) -> int:
         print(f"sweep: {len(runs)} runs ({n_points} point{'s' if n_points != 1 else ''} x {sweep.seeds} "
               f"seed{'s' if sweep.seeds != 1 else ''}), {len(runs) - len(todo)} in {table.csv} already, "
               f"{len(todo)} to run on {backend.name}", file=sys.stderr, flush=True)
-        progress = None if args.quiet or not todo else ProgressBar(f"sweep {out.name}")
+        progress = None if args.quiet or not todo else ProgressBar(f"sweep {out.name}", unit="runs")
         by_index = {r.index: r for r in todo}
         done = 0
         try:
