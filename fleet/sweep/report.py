@@ -176,11 +176,11 @@ def _heatmap(plt, keys: list[str], grid: dict[str, list[Value]], pts: list[Point
         im = ax.imshow(z, origin="lower", aspect="auto", cmap="viridis")
         fig.colorbar(im, ax=ax)
         ax.set_title(LABELS[metric], fontsize=9)
-        for key, set_ticks in ((b, ax.set_xticks), (a, ax.set_yticks)):
+        for key, set_ticks, rotation in ((b, ax.set_xticks, 30), (a, ax.set_yticks, 0)):
             values = grid[key]
-            step = max(1, len(values) // 8)
+            step = max(1, -(-len(values) // 6))         # at most 6 labels
             idx = list(range(0, len(values), step))
-            set_ticks(idx, [canonical(values[i]) for i in idx])
+            set_ticks(idx, [canonical(values[i]) for i in idx], rotation=rotation, fontsize=8)
         ax.set_xlabel(b)
         ax.set_ylabel(a)
     fig.suptitle(f"{a} x {b} (mean over seeds; blank: none)")
