@@ -99,6 +99,8 @@ def run(args) -> int:
     reference = {p: {m: FORMULAS[name](scn) for m, name in sweep.reference.items()}
                  for p, scn in scenarios.items()}
 
+    if args.scheduler and args.workers:
+        raise InputError("--workers N is for local processes: a Dask cluster (--scheduler) has its own")
     if args.scheduler:
         backend = backends.Dask(args.scheduler)
     else:

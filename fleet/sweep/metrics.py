@@ -42,7 +42,8 @@ def _finite(x: float | None) -> float | None:
 
 def metrics(trace: Trace, scn: sc.Scenario, after_s: float = AFTER_S) -> dict[str, float | None]:
     rows = np.isfinite(trace.gamma).all(axis=1)        # nav instants the run reached
-    t, g, pos = trace.t_s[rows], trace.gamma[rows], trace.position_m[rows]
+    t = trace.t_ns[rows] / 1e9                           # 112.1, not 112.10000000000001
+    g, pos = trace.gamma[rows], trace.position_m[rows]
     out: dict[str, float | None] = dict.fromkeys(METRICS)
     if t.size == 0:
         return out

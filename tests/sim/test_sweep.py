@@ -129,7 +129,7 @@ def _wait_for(cond, timeout_s: float, what: str):
 
 def test_ctrl_c_keeps_the_rows_done_and_a_rerun_resumes(tmp_path):
     out = tmp_path / "s"
-    argv = ["sweep", str(PAPER), "--grid", "channel.latency_s=0:10:21", "--set", "clock.duration_s=200",
+    argv = ["sweep", str(PAPER), "--grid", "channel.latency_s=0:10:21", "--set", "clock.duration_s=100",
             "--out", str(out), "--workers", "2", "-q", "--no-plots"]
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.Popen([sys.executable, "-m", "fleet.cli", *argv], cwd=ROOT, env=env,
