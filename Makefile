@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,view,foxglove]'
+	$(PY) -m pip install --quiet -e '.[dev,view,foxglove,cluster]'
 	touch $(STAMP)
 
 venv: $(STAMP)
