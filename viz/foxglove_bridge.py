@@ -50,7 +50,7 @@ import msgspec
 
 from shoal import messages as m
 from shoal import scenario as sc
-from viz.scene import Palette, path_samples
+from viz.scene import Feeder, Palette, path_samples
 
 SCHEMA_DIR = Path(__file__).with_name("foxglove_schemas")
 SCENE_UPDATE = "foxglove.SceneUpdate"
@@ -160,7 +160,7 @@ def coalesce(items) -> list[tuple[str, dict, int]]:
 
 # -- the bridge ------------------------------------------------------------------------------
 
-class FoxgloveBridge:
+class FoxgloveBridge(Feeder):
     def __init__(self, scn: sc.Scenario | None = None, period_ns: int | None = RECORDING_PERIOD_NS) -> None:
         """``period_ns``: how often a vehicle is drawn (None: at every nav sample)."""
         self.scn, self.period_ns = scn, period_ns
@@ -182,14 +182,6 @@ class FoxgloveBridge:
             out.append((PATHS, scene_update(*paths), t_ns))
         return out
 
-    def feed(self, msg: m.Message) -> list[tuple[str, dict, int]]:
-        match msg:
-            case m.Nav():
-                return self.nav(msg)
-            case m.ChannelEvent():
-                return self.event(msg)
-            case _:
-                return []
 
     def nav(self, nav: m.Nav) -> list[tuple[str, dict, int]]:
         vid, t = nav.vehicle_id, nav.t_ns

@@ -34,7 +34,7 @@ import rerun as rr
 
 from shoal import messages as m
 from shoal import scenario as sc
-from viz.scene import Palette, path_samples
+from viz.scene import Feeder, Palette, path_samples
 
 TRAIL = 300                     # nav samples per trail (30 s at 10 Hz)
 BODY_HALF_SIZES = (0.8, 0.1, 0.1)   # REMUS 100 is 1.6 m long, 0.19 m in diameter
@@ -76,7 +76,7 @@ def to_archetype(value):
     return value
 
 
-class Bridge:
+class Bridge(Feeder):
     def __init__(self, scn: sc.Scenario | None = None) -> None:
         self.scn = scn
         self.palette = Palette()
@@ -99,14 +99,6 @@ class Bridge:
                         True))
         return out
 
-    def feed(self, msg: m.Message) -> list[tuple[str, object, bool]]:
-        match msg:
-            case m.Nav():
-                return self.nav(msg)
-            case m.ChannelEvent():
-                return self.event(msg)
-            case _:
-                return []
 
     def nav(self, nav: m.Nav) -> list[tuple[str, object, bool]]:
         vid, c = nav.vehicle_id, self.colour(nav.vehicle_id)

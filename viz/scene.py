@@ -9,12 +9,27 @@ from __future__ import annotations
 
 import numpy as np
 
+from shoal import messages as m
 from shoal import scenario as sc
 from shoal.paths import build_path
 
 PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
            (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
 PATH_MARGIN = 5.0          # gamma drawn beyond the start and the end of the run
+
+
+class Feeder:
+    """What a bridge (Rerun's, Foxglove's) draws from: nav samples (``nav``) and channel
+    events (``event``); every other message draws nothing."""
+
+    def feed(self, msg: m.Message) -> list:
+        match msg:
+            case m.Nav():
+                return self.nav(msg)
+            case m.ChannelEvent():
+                return self.event(msg)
+            case _:
+                return []
 
 
 class Palette:

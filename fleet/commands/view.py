@@ -83,20 +83,30 @@ def run(args) -> int:
             return EXIT_RUNTIME
         print(f"open {web.page_url}", flush=True)
     try:
-        with live_session(args) as (bus, stop):
-            comp = compose(scn, bus, viewer=open_stream(args.save, args.viewer, web, scn), log=log)
-            log(f"view: fleet {scn.fleet.name}" + (f" -> {args.save}" if args.save else ""))
-            try:
-                run_live(comp, bus, scn, stop, log)
-            finally:
-                comp.close()
-            viewer = comp.viewer
-            log(f"view: drew {viewer.drawn} messages, dropped {viewer.dropped} (behind), "
-                f"{viewer.rejected().get('decode', 0)} rejected (malformed)")
+        draw_live(args, scn, f"view: fleet {scn.fleet.name}" + (f" -> {args.save}" if args.save else ""),
+                  open_viewer=lambda: open_stream(args.save, args.viewer, web, scn))
     finally:
         if web is not None:
             web.close()
     return EXIT_OK
+
+
+def draw_live(args, scn, started: str, *, open_viewer=None, foxglove_server=None) -> None:
+    """Join the fleet with one viewer role: a Rerun stream (``open_viewer()`` opens it, once
+    on the fleet's bus) or ``foxglove_server``; draw until the fleet ends or Ctrl-C, then say
+    what was drawn."""
+    with live_session(args) as (bus, stop):
+        viewer = open_viewer() if open_viewer is not None else None
+        comp = compose(scn, bus, viewer=viewer, foxglove_server=foxglove_server, log=log)
+        log(started)
+        try:
+            run_live(comp, bus, scn, stop, log)
+        finally:
+            comp.close()
+        viewer = comp.viewer
+        sent = f"; sent {viewer.sent} Foxglove messages" if hasattr(viewer, "sent") else ""
+        log(f"view: drew {viewer.drawn} messages, dropped {viewer.dropped} (behind), "
+            f"{viewer.rejected().get('decode', 0)} rejected (malformed){sent}")
 
 
 def run_foxglove(args, scn) -> int:
@@ -111,17 +121,8 @@ def run_foxglove(args, scn) -> int:
     print(f"foxglove {server.url}  (in Foxglove or Lichtblick: open connection, Foxglove WebSocket; "
           f"subprotocol {SUBPROTOCOL})", flush=True)
     try:
-        with live_session(args) as (bus, stop):
-            comp = compose(scn, bus, foxglove_server=server, log=log)
-            log(f"view: fleet {scn.fleet.name} -> Foxglove on {server.url}")
-            try:
-                run_live(comp, bus, scn, stop, log)
-            finally:
-                comp.close()
-            viewer = comp.viewer
-            log(f"view: drew {viewer.drawn} messages, dropped {viewer.dropped} (behind), "
-                f"{viewer.rejected().get('decode', 0)} rejected (malformed); sent {viewer.sent} "
-                "Foxglove messages")
+        draw_live(args, scn, f"view: fleet {scn.fleet.name} -> Foxglove on {server.url}",
+                  foxglove_server=server)
     finally:
         server.close()
     return EXIT_OK
