@@ -71,7 +71,7 @@ def compose(scn: sc.Scenario, bus, *, medium: bool = False, vehicles=(), heard_b
     comp = Composition(keys)
     dt_ns = s_to_ns(scn.clock.dt_s)
     if medium:
-        channel = AcousticChannel(scn.channel, scn.hears(), scn.seed)
+        channel = AcousticChannel(scn.channel, scn.hears(), scn.seed, ocean=scn.ocean)
         comp.medium = NetemNode(channel, bus, keys, scn.hears(), dt_ns=dt_ns, lead_ns=lead_ns)
         comp.roles.append(comp.medium)
     by_id = {v.id: v for v in scn.vehicle}

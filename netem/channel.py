@@ -71,8 +71,9 @@ def sound_speed_mps(cfg: ChannelCfg, depth_m: float) -> float:
 
 
 class AcousticChannel:
-    def __init__(self, cfg: ChannelCfg, hears: dict[str, list[str]], seed: int) -> None:
+    def __init__(self, cfg: ChannelCfg, hears: dict[str, list[str]], seed: int, ocean=None) -> None:
         self.seed = seed
+        self.ocean = ocean                  # shoal.ocean.OceanCfg: propagation = "bellhop"
         self._receivers: dict[str, list[str]] = {}
         self._fanout: dict[str, list[tuple[str, Link]]] = {}
         self._links: dict[tuple[str, str], Link] = {}
@@ -100,6 +101,11 @@ class AcousticChannel:
         self.interference.configure(cfg, self.budget)
         self._c_const = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else None
         self._c_cache: dict[int, float] = {}
+        self.table = None                   # the BELLHOP table (netem.bellhop), when asked for
+        if cfg.propagation == "bellhop":
+            from netem import bellhop
+            self.table = bellhop.channel_table(cfg, self.ocean)
+        self._sl_lin = 10 ** (cfg.modem.source_level_db / 10)
 
     def set_topology(self, hears: dict[str, list[str]]) -> None:
         """``hears[dst]`` lists the senders ``dst`` receives from."""
@@ -190,7 +196,7 @@ class AcousticChannel:
         propagation, c_const, speed = self.cfg.propagation, self._c_const, self._speed
         check, sinr = interference.active, interference.sinr
         nbytes = md.header_bytes + n
-        sqrt = math.sqrt
+        sqrt, log10, table, sl_lin = math.sqrt, math.log10, self.table, self._sl_lin
         stats_dropped, queue, push, order = self.stats.dropped, self._queue, heapq.heappush, self._order
         t_air_start = t_start + self.latency_ns
         events: list[m.ChannelEvent] = []
@@ -202,8 +208,12 @@ class AcousticChannel:
                 if dst_pos is not None:
                     dx, dy, dz = dst_pos[0] - src_pos[0], dst_pos[1] - src_pos[1], dst_pos[2] - src_pos[2]
                     rng = sqrt(dx * dx + dy * dy + dz * dz)
+            bh = None                      # BELLHOP: (in-window loss, late power, first arrival)
+            if table is not None and rng is not None:
+                bh = table.lookup(src_pos[2], dst_pos[2], sqrt(dx * dx + dy * dy))
             # drops that leave no signal at the receiver
-            if rng is not None and max_range is not None and rng > max_range:
+            if rng is not None and ((max_range is not None and rng > max_range)
+                                    or (table is not None and bh is None)):
                 early = "out_of_range"
             elif down is EVERYONE or dst in down:
                 early = "outage"
@@ -215,12 +225,18 @@ class AcousticChannel:
                                     t_start))
                 continue
             power = snr = None
-            if budget is not None and rng is not None:
+            if bh is not None:
+                power = budget.source_level_db - bh[0]
+                snr = power - (budget.noise_db if bh[1] <= 0.0 else
+                               10 * log10(budget.noise_lin + sl_lin * bh[1]))
+            elif budget is not None and rng is not None:
                 power = budget.level_db(rng)
                 snr = power - budget.noise_db
             reason = losses.reason(link, seq, t_start, snr, nbytes) if lossy else None
             travel_s = 0.0
-            if rng is not None and propagation:
+            if bh is not None:
+                travel_s = bh[2]
+            elif rng is not None and propagation:
                 travel_s = rng / (c_const or speed(0.5 * (src_pos[2] + dst_pos[2])))
             if reason is not None:
                 stats_dropped[reason] += 1

@@ -132,9 +132,9 @@ class NetemNode:
         """Apply ``channel.*`` assignments to the running channel, validated as at load."""
         try:
             cfg = sc.reconfigured_channel(self.channel.cfg, msg.assignments)
+            self.channel.configure(cfg)         # a BELLHOP table may refuse it (netem.bellhop)
         except sc.ScenarioError as exc:
             return m.ChannelChange(t_ns=t_ns, assignments=msg.assignments, applied=False, error=str(exc))
-        self.channel.configure(cfg)
         return m.ChannelChange(t_ns=t_ns, assignments=msg.assignments, applied=True)
 
     # -- geometry ---------------------------------------------------------------------

@@ -7,7 +7,10 @@ loading, ``ChannelCfg.modem`` is always a complete ``ModemCfg``.
 
 Figures are the manufacturers' published ones: bit rate, largest frame, carrier band.
 Preamble and header are ours (typical: a ~0.5 s detection preamble, a few bytes of
-modem header); source levels are typical of small AUV modems.
+modem header); source levels are typical of small AUV modems. Multipath tolerances are
+ours too, orders of magnitude: ~20 ms for the low-rate FSK settings (frequency hopping
+lets echoes die out), 10 ms for the mid-rate PSK (an equaliser of that span), 5 ms for the
+fastest settings.
 """
 
 from __future__ import annotations
@@ -37,6 +40,10 @@ class ModemCfg(Cfg):
     bandwidth_khz: between(1e-3, 1e4) = 5.0
     source_level_db: between(0.0, 300.0) = 185.0    # dB re 1 uPa at 1 m
     modulation: Modulation = "bpsk"
+    # The longest multipath spread the receiver copes with (an equaliser's span, FSK's
+    # dwell): with channel.propagation = "bellhop", arrivals later than this after the
+    # first one are interference, not signal (netem.bellhop). None: any spread.
+    multipath_tolerance_ms: between(0.0, 1e4) | None = None
 
     def airtime_s(self, payload_bytes: int) -> float:
         """preamble + 8 (header + payload) / bit rate: the one airtime formula."""
@@ -62,25 +69,33 @@ PRESETS: dict[str, ModemCfg] = {m.preset: m for m in (
     _preset("ideal"),
     # WHOI Micromodem FSK, rate 0: 80 bps, one 32-byte frame; 25 kHz band, 4 kHz wide
     _preset("micromodem-fsk", bitrate_bps=80.0, max_frame_bytes=32, preamble_s=0.5, header_bytes=2,
-            center_khz=25.0, bandwidth_khz=4.0, source_level_db=185.0, modulation="bfsk"),
+            center_khz=25.0, bandwidth_khz=4.0, source_level_db=185.0, modulation="bfsk",
+            multipath_tolerance_ms=20.0),
     # WHOI Micromodem PSK rate 1 (3 x 64 B frames) and rate 5 (8 x 256 B)
     _preset("micromodem-psk1", bitrate_bps=520.0, max_frame_bytes=192, preamble_s=0.5, header_bytes=4,
-            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk"),
+            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk",
+            multipath_tolerance_ms=10.0),
     _preset("micromodem-psk5", bitrate_bps=5000.0, max_frame_bytes=2048, preamble_s=0.5, header_bytes=4,
-            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk"),
+            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk",
+            multipath_tolerance_ms=5.0),
     # Blueprint/Succorfish Nanomodem v3: 640 bps, 64 B, 24-32 kHz
     _preset("nanomodem-v3", bitrate_bps=640.0, max_frame_bytes=64, preamble_s=0.2, header_bytes=2,
-            center_khz=28.0, bandwidth_khz=8.0, source_level_db=168.0, modulation="bfsk"),
+            center_khz=28.0, bandwidth_khz=8.0, source_level_db=168.0, modulation="bfsk",
+            multipath_tolerance_ms=10.0),
     # Popoto: 80 - 10240 bps; the robust and the fastest setting
     _preset("popoto-80", bitrate_bps=80.0, max_frame_bytes=256, preamble_s=0.4, header_bytes=4,
-            center_khz=30.0, bandwidth_khz=10.0, source_level_db=180.0, modulation="bfsk"),
+            center_khz=30.0, bandwidth_khz=10.0, source_level_db=180.0, modulation="bfsk",
+            multipath_tolerance_ms=20.0),
     _preset("popoto-10240", bitrate_bps=10240.0, max_frame_bytes=1024, preamble_s=0.4, header_bytes=4,
-            center_khz=30.0, bandwidth_khz=10.0, source_level_db=180.0, modulation="bpsk"),
+            center_khz=30.0, bandwidth_khz=10.0, source_level_db=180.0, modulation="bpsk",
+            multipath_tolerance_ms=5.0),
     # Sonardyne Modem 6: 100 - 9000 bps (TS0 - TS7)
     _preset("sonardyne-m6-ts0", bitrate_bps=100.0, max_frame_bytes=512, preamble_s=0.3, header_bytes=4,
-            center_khz=25.0, bandwidth_khz=6.0, source_level_db=190.0, modulation="bfsk"),
+            center_khz=25.0, bandwidth_khz=6.0, source_level_db=190.0, modulation="bfsk",
+            multipath_tolerance_ms=20.0),
     _preset("sonardyne-m6-ts7", bitrate_bps=9000.0, max_frame_bytes=4096, preamble_s=0.3, header_bytes=4,
-            center_khz=25.0, bandwidth_khz=6.0, source_level_db=190.0, modulation="bpsk"),
+            center_khz=25.0, bandwidth_khz=6.0, source_level_db=190.0, modulation="bpsk",
+            multipath_tolerance_ms=5.0),
 )}
 
 

@@ -22,6 +22,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 from shoal import modems
+from shoal import ocean as ocean_mod
 from shoal.config import (
     MAX_TIME_S,
     Angle,
@@ -45,6 +46,7 @@ from shoal.config import (
 from shoal.config import Cfg as _Cfg
 from shoal.keys import ID_RE, RESERVED_IDS
 from shoal.modems import ModemCfg
+from shoal.ocean import OceanCfg
 
 Vec3 = tuple[float, float, float]
 VehicleId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,8}$")]
@@ -142,7 +144,9 @@ class MacCfg(_Cfg):
 class ChannelCfg(_Cfg):
     latency_s: NonNegSeconds = 0.0
     modem: ModemCfg = ModemCfg()     # input: a preset name or a table, plus [channel.modem_params]
-    propagation: bool = True         # add range / c to every delay (off: the seed paper's abstraction)
+    # add range / c to every delay (off: the seed paper's abstraction); "bellhop": the delay
+    # and the loss from a BELLHOP table of the scenario's [ocean] (netem.bellhop)
+    propagation: bool | Literal["bellhop"] = True
     sound_speed: SoundSpeedCfg = SoundSpeedCfg()
     max_range_m: Distance | None = None
     outage: OutageCfg | None = None
@@ -272,6 +276,7 @@ class Scenario(_Cfg, kw_only=True):
     channel: ChannelCfg = ChannelCfg()
     path_following: PathFollowingCfg = PathFollowingCfg()
     paths: dict[str, PathCfg] = {}
+    ocean: OceanCfg | None = None      # read when channel.propagation = "bellhop" (shoal.ocean)
     vehicle: Annotated[list[VehicleCfg], msgspec.Meta(min_length=1)]
 
     def vehicle_params(self, v: VehicleCfg) -> VehicleParams:
@@ -523,6 +528,7 @@ def _validate(scn: Scenario, external: set[str] = frozenset()) -> None:
     if 1.0 / c.nav_rate_hz < c.dt_s * (1 - 1e-9):
         raise ScenarioError("clock.nav_rate_hz", "nav period must be at least one step (dt_s)")
     _validate_channel(scn.channel)
+    ocean_mod.validate(scn)
 
 
 def _validate_channel(ch: ChannelCfg) -> None:
