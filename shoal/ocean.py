@@ -60,7 +60,7 @@ class BottomCfg(Cfg):
 class TableCfg(Cfg):
     max_range_m: between(10, 1e5) = 5000.0
     range_step_m: between(0.1, 1e4) = 25.0
-    depth_step_m: between(0.1, 1e3) = 5.0
+    depth_step_m: between(0.1, 1e4) = 5.0
     beams: Annotated[int, msgspec.Meta(ge=10, le=100_000)] = 2000
     frequency_khz: between(0.05, 1e3) | None = None     # default: the modem's carrier
 

@@ -1,0 +1,102 @@
+"""BELLHOP (through pelagic) against theory, as netem.bellhop runs and reduces it.
+
+- isovelocity deep water, the direct path alone (an absorbing, matched bottom; beams
+  within +-25 deg, so no surface path reaches a receiver at the source's depth): the first
+  arrival is r / c within 0.1 ms and the loss 20 log10 r + Thorp alpha r within 1 dB,
+  100 m - 5 km;
+- a downward-refracting linear profile c = c0 + g z (g < 0): rays are circles of radius
+  c0 / |g|; the ray that grazes the surface bounds the lit zone, and the shadow begins at
+  r = sqrt(2 R zs - zs^2) + sqrt(2 R zr - zr^2);
+- a source near the pressure-release surface (Lloyd's mirror): the coherent field's nulls
+  where the image path is longer by whole wavelengths, k (R2 - R1) = 2 pi m.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+
+from netem import bellhop
+from netem.physics import thorp_db_per_km
+from shoal.ocean import OceanCfg
+
+C0 = 1500.0
+ABSORBING = {"c_mps": 1500.0, "density_gcc": 1.0, "attenuation_db_per_wavelength": 0.0}
+
+
+def _ocean(**kw) -> OceanCfg:
+    return msgspec.convert(kw, OceanCfg)
+
+
+def test_isovelocity_direct_path_is_spherical_spreading_plus_thorp():
+    f_khz = 10.0
+    oc = _ocean(depth_m=5000.0, profile={"depth_m": [0.0, 5000.0], "c_mps": [C0, C0]}, bottom=ABSORBING,
+                table={"max_range_m": 5000.0, "range_step_m": 100.0, "depth_step_m": 2500.0, "beams": 2001})
+    g = bellhop.grid(oc)
+    g = bellhop.Grid(np.array([2500.0]), np.array([2500.0]), g.ranges)
+    doc = bellhop.case_document(oc, f_khz, g)
+    doc["bellhop"]["angles"] = {"from": -25.0, "to": 25.0, "count": 2001}
+    t = bellhop.reduce_arrivals(bellhop.run_case(doc).arrivals, g, f_khz, None, C0)
+    r = g.ranges
+    assert r[0] == 100.0 and r[-1] == 5000.0
+    delay, tl = t["delay_s"][0, 0], t["tl_db"][0, 0]
+    assert np.all(t["arrivals"][0, 0] == 1)                  # the direct path alone
+    np.testing.assert_allclose(delay, r / C0, atol=1e-4)
+    theory = 20 * np.log10(r) + thorp_db_per_km(f_khz) * r / 1000
+    assert np.max(np.abs(tl - theory)) < 1.0, np.max(np.abs(tl - theory))
+
+
+def test_downward_refraction_casts_the_shadow_ray_geometry_predicts():
+    grad = -0.1                                   # 1/s: c = 1500 - 0.1 z
+    depth = 1000.0
+    zs = zr = 50.0
+    c_floor = C0 + grad * depth                   # a half-space matched to the water above it
+    oc = _ocean(depth_m=depth, profile={"depth_m": [0.0, depth], "c_mps": [C0, c_floor]},
+                bottom=ABSORBING | {"c_mps": c_floor},
+                table={"max_range_m": 4000.0, "range_step_m": 10.0, "depth_step_m": 500.0, "beams": 4001})
+    g0 = bellhop.grid(oc)
+    g = bellhop.Grid(np.array([zs]), np.array([zr]), g0.ranges)
+    f_khz = 5.0
+    t = bellhop.reduce_arrivals(bellhop.run_case(bellhop.case_document(oc, f_khz, g)).arrivals, g, f_khz,
+                                None, C0)
+    radius = C0 / abs(grad)
+    edge = math.sqrt(2 * radius * zs - zs * zs) + math.sqrt(2 * radius * zr - zr * zr)   # 2447 m
+    lit = t["arrivals"][0, 0] > 0
+    r = g.ranges
+    assert lit[r < 0.97 * edge].all()
+    assert not lit[r > 1.03 * edge].any()
+    onset = r[np.argmax(~lit)]
+    assert abs(onset - edge) / edge < 0.03, (onset, edge)
+
+
+def test_lloyds_mirror_nulls_where_the_image_path_is_whole_wavelengths_longer():
+    f_khz = 1.0
+    zs, zr = 5.0, 50.0
+    oc = _ocean(depth_m=5000.0, profile={"depth_m": [0.0, 5000.0], "c_mps": [C0, C0]}, bottom=ABSORBING,
+                table={"max_range_m": 1000.0, "range_step_m": 0.5, "depth_step_m": 2500.0, "beams": 4001})
+    g = bellhop.Grid(np.array([zs]), np.array([zr]), np.arange(60.0, 1000.0, 0.5))
+    doc = bellhop.case_document(oc, f_khz, g, run="coherent")
+    doc["bellhop"]["angles"] = {"from": -60.0, "to": 60.0, "count": 4001}
+    doc["receivers"]["range"] = {"from": 60.0, "to": 999.5, "count": len(g.ranges)}
+    tl = bellhop.run_case(doc).field.transmission_loss()[0, 0]
+    r = g.ranges
+    k = 2 * math.pi * f_khz * 1e3 / C0
+    for m in (1, 2, 3):
+        # k (sqrt(r^2 + (zr + zs)^2) - sqrt(r^2 + (zr - zs)^2)) = 2 pi m, solved for r
+        null = _solve(lambda x, m=m: k * (math.hypot(x, zr + zs) - math.hypot(x, zr - zs)) - 2 * math.pi * m)
+        near = (r > 0.8 * null) & (r < 1.25 * null)
+        found = r[near][np.argmax(tl[near])]
+        assert abs(found - null) / null < 0.02, (m, found, null)
+        assert tl[near].max() > np.median(tl[near]) + 15         # a null, not a ripple
+
+
+def _solve(fn, lo: float = 1.0, hi: float = 5000.0) -> float:
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        if (fn(lo) > 0) == (fn(mid) > 0):
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
