@@ -170,14 +170,14 @@ class Table:
         self._r0, self._dr, self._nr = float(r[0]), float(r[1] - r[0]), len(r)
         self.max_range_m = float(r[-1])
         # what a frame needs, per cell: loss of the in-window power, the late power as a gain
-        # (linear), first arrival; flat Python lists (a list read beats a numpy scalar 5x)
+        # (linear), first arrival: one tuple per cell in a flat list (a list read beats a numpy
+        # scalar 5x, and one tuple for the three beats three lists)
         tl, frac = arrays["tl_db"], arrays["in_window"]
         with np.errstate(divide="ignore"):
             tl_in = np.where(frac > 0, tl - 10 * np.log10(np.maximum(frac, 1e-300)), NO_SOUND_DB)
         isi = np.where(tl < NO_SOUND_DB, 10 ** (-tl / 10) * (1 - frac), 0.0)
-        self._tl_in = tl_in.ravel().tolist()
-        self._isi = isi.ravel().tolist()
-        self._delay = arrays["delay_s"].ravel().tolist()
+        self._cells = list(zip(tl_in.ravel().tolist(), isi.ravel().tolist(),
+                               arrays["delay_s"].ravel().tolist(), strict=True))
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.arrays[name]
@@ -210,13 +210,20 @@ class Table:
         base = (i * nz + j) * nr + k
         o01, o10 = nr, nz * nr
         o11 = o10 + o01
-        out = []
-        for arr in (self._tl_in, self._isi, self._delay):
-            lo = w000 * arr[base] + w010 * arr[base + o01] + w100 * arr[base + o10] + w110 * arr[base + o11]
-            hi = w000 * arr[base + 1] + w010 * arr[base + o01 + 1] + w100 * arr[base + o10 + 1] \
-                + w110 * arr[base + o11 + 1]
-            out.append(lo + c * (hi - lo))
-        return out[0], out[1], out[2]
+        cells = self._cells
+        p, q = cells[base], cells[base + 1]                  # (in-window loss, late gain, delay)
+        s_, t_ = cells[base + o01], cells[base + o01 + 1]
+        u, v = cells[base + o10], cells[base + o10 + 1]
+        x, y = cells[base + o11], cells[base + o11 + 1]
+        d = 1.0 - c
+        w000, w010, w100, w110 = w000 * d, w010 * d, w100 * d, w110 * d
+        c000, c010, c100, c110 = (1 - a) * (1 - b) * c, (1 - a) * b * c, a * (1 - b) * c, a * b * c
+        return (w000 * p[0] + c000 * q[0] + w010 * s_[0] + c010 * t_[0] + w100 * u[0] + c100 * v[0]
+                + w110 * x[0] + c110 * y[0],
+                w000 * p[1] + c000 * q[1] + w010 * s_[1] + c010 * t_[1] + w100 * u[1] + c100 * v[1]
+                + w110 * x[1] + c110 * y[1],
+                w000 * p[2] + c000 * q[2] + w010 * s_[2] + c010 * t_[2] + w100 * u[2] + c100 * v[2]
+                + w110 * x[2] + c110 * y[2])
 
 
 def reduce_arrivals(arrivals, g: Grid, f_khz: float, tolerance_s: float | None,

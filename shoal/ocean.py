@@ -178,26 +178,39 @@ def validate(scn) -> None:
     _check_vehicles(scn, ocean)
 
 
-def _check_vehicles(scn, ocean: OceanCfg) -> None:
-    """Every vehicle starts and stays in the water: its start position, and its path over
-    the run (sampled at 1 m of arc or 2000 points, from gamma0 on at the fleet's speed)."""
+def _path_points(cfg, offset, g0: float, g1: float):
+    """Points of a path over gamma in [g0, g1] (its own formulas; ``shoal.paths`` imports
+    the scenario, which imports this module): helix and line sampled at 1 m of arc or 2000
+    points, a waypoint path's points (its spline passes through them)."""
     import numpy as np
 
-    from shoal.paths import build_path
+    kind = type(cfg).__name__
+    if kind == "WaypointsPathCfg":
+        return [tuple(p[i] + offset[i] for i in range(3)) for p in cfg.points_m]
+    n = int(min(2000, max(2, abs(g1 - g0) * cfg.metres_per_gamma())))
+    g = np.linspace(g0, g1, n)
+    if kind == "HelixPathCfg":
+        th = 2 * np.pi * g / cfg.period + cfg.phase_rad
+        c = cfg.center_m
+        return list(zip(c[0] + offset[0] + cfg.radius_m * np.cos(th),
+                        c[1] + offset[1] + cfg.radius_m * np.sin(th),
+                        c[2] + offset[2] + cfg.climb_m * g, strict=True))
+    o, d = cfg.origin_m, cfg.direction
+    return list(zip(*(o[i] + offset[i] + d[i] * g for i in range(3)), strict=True))
 
+
+def _check_vehicles(scn, ocean: OceanCfg) -> None:
+    """Every vehicle starts and stays in the water: its start position, and its path over
+    the run (from gamma0 on at the fleet's speed)."""
     for v in scn.vehicle:
         x, y, z = v.start_position_m
         floor = ocean.floor_depth_m(x, y)
         if z > floor:
             raise ScenarioError(f"vehicle.{v.id}.start_position_m", f"{z:g} m deep, below the sea floor "
                                 f"({floor:g} m there): move it up or the floor down ([ocean])")
-        path = build_path(scn.paths[v.path], v.path_offset_m)
         g_end = v.gamma0 + scn.fleet.speed * scn.clock.duration_s \
             + 0.5 * scn.fleet.speed_dot * scn.clock.duration_s ** 2
-        length = abs(g_end - v.gamma0) * scn.paths[v.path].metres_per_gamma()
-        n = int(min(2000, max(2, length)))
-        p, _, _ = path.eval_array(np.linspace(v.gamma0, g_end, n))
-        for (px, py, pz) in p:
+        for (px, py, pz) in _path_points(scn.paths[v.path], v.path_offset_m, v.gamma0, g_end):
             floor = ocean.floor_depth_m(float(px), float(py))
             if pz > floor:
                 raise ScenarioError(f"vehicle.{v.id}.path", f"path {v.path!r} goes {pz:.4g} m deep at "

@@ -124,7 +124,12 @@ def _fig4(an: Analysis, path: Path) -> Path:
     bins = ch.get("by_range", [])
     if bins:
         mids = [0.5 * (x["range_m"][0] + x["range_m"][1]) for x in bins]
-        a.plot(mids, [x["delivery_ratio"] for x in bins], "o-")
+        a.plot(mids, [x["delivery_ratio"] for x in bins], "o-", label=_model(an))
+        straight = ch.get("by_range_straight_line")
+        if straight:      # a BELLHOP run: the straight-line model at the same fates (shoal analyze)
+            a.plot([0.5 * (x["range_m"][0] + x["range_m"][1]) for x in straight],
+                   [x["delivery_ratio"] for x in straight], "s--", label="straight line (expected)")
+            a.legend(fontsize=7)
         for xm, x in zip(mids, bins, strict=True):
             a.annotate(str(x["fates"]), (xm, x["delivery_ratio"]), fontsize=7, xytext=(0, 4),
                        textcoords="offset points", ha="center")
@@ -146,3 +151,7 @@ def _fig4(an: Analysis, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     return path
+
+
+def _model(an: Analysis) -> str:
+    return "BELLHOP" if an.scenario.channel.propagation == "bellhop" else "recorded"

@@ -47,6 +47,8 @@ def run(args) -> int:
         an = analyze(rec, after_s=args.after_s)
     except (ValueError, sc.ScenarioError) as exc:
         raise InputError(f"{path}: {exc}") from None
+    if an.scenario.channel.propagation == "bellhop":
+        _straight_line_beside(an, rec)
     if args.json:
         print(json.dumps(an.report, indent=2))
     elif not args.quiet:
@@ -61,3 +63,31 @@ def run(args) -> int:
         print(("" if args.quiet else "\n") + "figures: " + ", ".join(str(f) for f in files),
               file=sys.stderr if args.json else sys.stdout)
     return EXIT_OK
+
+
+def _straight_line_beside(an, rec) -> None:
+    """Beside a BELLHOP run's delivery ratio against range, the straight-line model's at the
+    same fates: for each fate in a range bin, the probability that the straight-line SNR
+    chain ([channel.snr]: spreading k, Thorp, the same noise) delivers a coordination frame
+    at that fate's slant range, 1 - PER, averaged over the bin. The other losses (outages,
+    Bernoulli, collisions) are not in it: it compares the propagation models alone."""
+    import numpy as np
+
+    from netem.loss import LinkBudget
+    from shoal import messages as m
+    from shoal.modems import COORD_FRAME_BYTES
+
+    ch = an.scenario.channel
+    budget = LinkBudget(ch.modem, ch.snr)
+    nbytes = ch.modem.header_bytes + COORD_FRAME_BYTES
+    bins = an.report["channel"].get("by_range", [])
+    ranges = np.array([ev.range_m for _, ev in rec.of_type(m.ChannelEvent) if ev.range_m is not None
+                       and ev.reason not in ("too_long", "modem_busy", "superseded")])
+    out = []
+    for b in bins:
+        lo, hi = b["range_m"]
+        sel = ranges[(ranges >= lo - 0.05) & (ranges <= hi + 0.05)]
+        p = [1.0 - budget.per(budget.level_db(float(r)) - budget.noise_db, nbytes) for r in sel]
+        out.append({"range_m": [lo, hi], "fates": int(sel.size),
+                    "delivery_ratio": round(float(np.mean(p)), 4) if p else None})
+    an.report["channel"]["by_range_straight_line"] = out
