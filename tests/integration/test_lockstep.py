@@ -10,6 +10,7 @@ import pytest
 
 from fleet.commands.up import free_port
 from fleet.runner import run
+from netem import bellhop
 from shoal import messages as m
 from shoal import scenario as sc
 from tests.integration.fleetproc import PAPER, ROOT
@@ -17,6 +18,7 @@ from viz.mcap_io import read_recording
 
 IDS = ("auv1", "auv2", "auv3")
 ACOUSTIC = ROOT / "scenarios" / "acoustic.toml"
+SHALLOW = ROOT / "scenarios" / "shallow-bellhop.toml"
 
 
 def nav_samples(rec):
@@ -65,6 +67,32 @@ def test_lockstep_fleet_decides_every_fate_and_nav_sample_as_shoal_sim(tmp_path,
     else:                                                  # 0.5 s + 0.7 s, cut at pending deliveries
         assert "windows of up to 1.2 s" in netem_log and "half-duplex" in netem_log
         assert max(w.t1_ns - w.t0_ns for w in windows) == 1_200_000_000
+
+
+def test_lockstep_bellhop_fleet_decides_every_fate_as_shoal_sim(tmp_path, monkeypatch):
+    """The BELLHOP scenario as processes over Zenoh equals ``shoal sim``, sample by sample
+    and fate by fate: the bit-error drops of auv1's links in the thermocline among them.
+    The table is built once, by the in-process sim, into a cache directory the processes
+    share (netem reads it: the file is not written again). Lockstep, because a paced netem
+    may take a vehicle's first frame before the nav that puts its receivers somewhere."""
+    pytest.importorskip("pelagic")
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("SHOAL_CACHE_DIR", str(cache))       # the processes inherit it
+    monkeypatch.setattr(bellhop, "_MEMO", {})                 # built here, not taken from a memo
+    sets = ("clock.duration_s=60",)
+    ref = sim(tmp_path, SHALLOW, *sets)
+    (table,) = (cache / "bellhop").glob("*.npz")
+    built = table.stat()
+    out, _ = up_max(tmp_path, SHALLOW, *sets, timeout=120)
+    after = table.stat()
+    assert (after.st_ino, after.st_mtime_ns) == (built.st_ino, built.st_mtime_ns)
+    assert list((cache / "bellhop").glob("*.npz")) == [table]
+    live = read_recording(out)
+    assert len(nav_samples(ref)) == 3 * 600
+    assert nav_samples(live) == nav_samples(ref)
+    assert fates(live) == fates(ref)
+    said = [reason or fate for _, _, _, fate, reason, *_ in fates(ref)]
+    assert said.count("delivered") >= 20 and said.count("bit_errors") >= 5, said
 
 
 def test_a_channel_with_no_delay_runs_one_step_windows_and_says_so(tmp_path):
