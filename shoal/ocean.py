@@ -118,7 +118,7 @@ def check_band(ocean: OceanCfg, modem, key: str = "ocean.table.frequency_khz") -
                             "set ocean.table.frequency_khz inside it, or leave it out")
 
 
-def _check_profile(p: ProfileCfg, floor: float) -> None:
+def _check_profile(p: ProfileCfg, floor: float, extras: bool = True) -> None:
     key = "ocean.profile"
     d = p.depth_m
     for i in range(1, len(d)):
@@ -135,7 +135,7 @@ def _check_profile(p: ProfileCfg, floor: float) -> None:
     if isinstance(p.salinity_psu, list) and len(p.salinity_psu) != len(d):
         raise ScenarioError(f"{key}.salinity_psu", f"has {len(p.salinity_psu)} values for {len(d)} depths "
                             "(or give one number)")
-    if p.model == "teos10" and p.temperature_c is not None:
+    if extras and p.model == "teos10" and p.temperature_c is not None:
         try:
             import gsw  # noqa: F401
         except ImportError:
@@ -143,18 +143,21 @@ def _check_profile(p: ProfileCfg, floor: float) -> None:
                                 "or use 'mackenzie'") from None
 
 
-def validate(scn) -> None:
-    """The ``[ocean]`` section and how the scenario sits in it (called by ``shoal.scenario``)."""
+def validate(scn, extras: bool = True) -> None:
+    """The ``[ocean]`` section and how the scenario sits in it (called by ``shoal.scenario``).
+    ``extras``: ask for the packages running it needs (pelagic, gsw); not when a recording's
+    scenario is only read (``shoal analyze``, ``shoal view``)."""
     ch = scn.channel
     if ch.propagation != "bellhop":
         return
     ocean = scn.ocean
     if ocean is None:
         raise ScenarioError("channel.propagation", "'bellhop' needs an [ocean] section (depth_m, profile)")
-    try:
-        import pelagic  # noqa: F401
-    except ImportError:
-        raise ScenarioError("channel.propagation", f"'bellhop' {BELLHOP_EXTRA}") from None
+    if extras:
+        try:
+            import pelagic  # noqa: F401
+        except ImportError:
+            raise ScenarioError("channel.propagation", f"'bellhop' {BELLHOP_EXTRA}") from None
     if ch.snr is None:
         raise ScenarioError("channel.propagation", "'bellhop' needs the [channel.snr] chain: the table "
                             "gives the transmission loss the SNR is computed from")
@@ -168,7 +171,7 @@ def validate(scn) -> None:
         for i in range(1, len(b.range_m)):
             if b.range_m[i] <= b.range_m[i - 1]:
                 raise ScenarioError(f"ocean.bathymetry.range_m[{i}]", "ranges must increase strictly")
-    _check_profile(ocean.profile, ocean.max_depth_m)
+    _check_profile(ocean.profile, ocean.max_depth_m, extras)
     t = ocean.table
     if t.range_step_m > t.max_range_m:
         raise ScenarioError("ocean.table.range_step_m", "must not exceed max_range_m")

@@ -417,11 +417,13 @@ def parse_toml(text: str, source: str = "<scenario>") -> dict[str, Any]:
 
 
 def from_raw(raw: dict[str, Any], overrides: list[str] = (), *,
-             external_neighbours: tuple[str, ...] = ()) -> Scenario:
+             external_neighbours: tuple[str, ...] = (), reading: bool = False) -> Scenario:
     """Validate a raw table (after ``overrides``).
 
     ``external_neighbours``: ids of vehicles whose ``hears`` may name vehicles that
     are not in the file (a vehicle joining a running fleet may hear other joiners).
+    ``reading``: the scenario of a recording, to be read, not run: the optional packages
+    only running needs (the bellhop extra, gsw) are not asked for.
     """
     raw = copy.deepcopy(raw)
     for assignment in overrides:
@@ -435,7 +437,7 @@ def from_raw(raw: dict[str, Any], overrides: list[str] = (), *,
     except msgspec.ValidationError as exc:
         raise translate(exc) from None
     check_finite(scn, "")
-    _validate(scn, set(external_neighbours))
+    _validate(scn, set(external_neighbours), extras=not reading)
     return scn
 
 
@@ -483,7 +485,7 @@ def to_builtins(scn: Scenario) -> dict[str, Any]:
     return msgspec.to_builtins(scn)
 
 
-def _validate(scn: Scenario, external: set[str] = frozenset()) -> None:
+def _validate(scn: Scenario, external: set[str] = frozenset(), extras: bool = True) -> None:
     ids = [v.id for v in scn.vehicle]
     seen: set[str] = set()
     for i, v in enumerate(scn.vehicle):
@@ -528,7 +530,7 @@ def _validate(scn: Scenario, external: set[str] = frozenset()) -> None:
     if 1.0 / c.nav_rate_hz < c.dt_s * (1 - 1e-9):
         raise ScenarioError("clock.nav_rate_hz", "nav period must be at least one step (dt_s)")
     _validate_channel(scn.channel)
-    ocean_mod.validate(scn)
+    ocean_mod.validate(scn, extras=extras)
 
 
 def _validate_channel(ch: ChannelCfg) -> None:

@@ -246,7 +246,7 @@ def _r(x: float | None, nd: int = 4) -> float | None:
 def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
     if rec.scenario is None:
         raise ValueError("recording has no scenario.json attachment: not a shoal run file")
-    scn = sc.from_raw(rec.scenario)
+    scn = sc.from_raw(rec.scenario, reading=True)     # read, not run: no bellhop extra needed
     series = _series(rec)
     if not series:
         raise ValueError("recording holds no nav messages")
@@ -438,19 +438,25 @@ def _live(rec: Recording) -> dict | None:
     return out
 
 
+def range_bins(r: np.ndarray, bins: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """The edges of ``bins`` equal bins over the ranges ``r`` and each range's bin (the
+    delivery-ratio-against-range bins: ``channel.by_range``)."""
+    lo, hi = float(r.min()), float(r.max())
+    if hi - lo < 1e-9:
+        return np.array([lo, hi]), np.zeros(r.size, dtype=np.intp)
+    edges = np.linspace(lo, hi, bins + 1)
+    return edges, np.clip(np.searchsorted(edges, r, side="right") - 1, 0, bins - 1)
+
+
 def _by_range(ranged: list[tuple[float, bool]], bins: int = 8) -> list[dict]:
     """Delivery ratio in range bins (equal width over the ranges seen)."""
     if not ranged:
         return []
     r = np.array([x for x, _ in ranged])
     ok = np.array([y for _, y in ranged], dtype=float)
-    lo, hi = float(r.min()), float(r.max())
-    if hi - lo < 1e-9:
-        return [{"range_m": [_r(lo, 1), _r(hi, 1)], "fates": int(r.size), "delivery_ratio": _r(ok.mean())}]
-    edges = np.linspace(lo, hi, bins + 1)
-    idx = np.clip(np.searchsorted(edges, r, side="right") - 1, 0, bins - 1)
+    edges, idx = range_bins(r, bins)
     out = []
-    for b in range(bins):
+    for b in range(len(edges) - 1):
         sel = idx == b
         if sel.any():
             out.append({"range_m": [_r(edges[b], 1), _r(edges[b + 1], 1)], "fates": int(sel.sum()),

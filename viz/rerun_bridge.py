@@ -255,7 +255,7 @@ def replay_to_rrd(recording, out_path: str | None, application_id: str = "shoal"
                   connect: str | None = None) -> dict[str, int]:
     """Every nav and channel event of a decoded recording, through the bridge, into an .rrd
     (or to a viewer's gRPC URL with ``connect``). Returns the rows logged per entity path."""
-    scn = sc.from_raw(recording.scenario) if recording.scenario else None
+    scn = sc.from_raw(recording.scenario, reading=True) if recording.scenario else None
     stream = rr.RecordingStream(application_id, recording_id=application_id)
     if connect:
         stream.connect_grpc(connect, default_blueprint=blueprint(scn))

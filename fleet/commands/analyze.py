@@ -76,18 +76,21 @@ def _straight_line_beside(an, rec) -> None:
     from netem.loss import LinkBudget
     from shoal import messages as m
     from shoal.modems import COORD_FRAME_BYTES
+    from viz.analysis import range_bins
 
     ch = an.scenario.channel
     budget = LinkBudget(ch.modem, ch.snr)
     nbytes = ch.modem.header_bytes + COORD_FRAME_BYTES
-    bins = an.report["channel"].get("by_range", [])
+    # the fates channel.by_range bins, binned the same way
     ranges = np.array([ev.range_m for _, ev in rec.of_type(m.ChannelEvent) if ev.range_m is not None
                        and ev.reason not in ("too_long", "modem_busy", "superseded")])
     out = []
-    for b in bins:
-        lo, hi = b["range_m"]
-        sel = ranges[(ranges >= lo - 0.05) & (ranges <= hi + 0.05)]
-        p = [1.0 - budget.per(budget.level_db(float(r)) - budget.noise_db, nbytes) for r in sel]
-        out.append({"range_m": [lo, hi], "fates": int(sel.size),
-                    "delivery_ratio": round(float(np.mean(p)), 4) if p else None})
+    if ranges.size:
+        edges, idx = range_bins(ranges)
+        for b in range(len(edges) - 1):
+            sel = ranges[idx == b]
+            if sel.size:
+                p = [1.0 - budget.per(budget.level_db(float(r)) - budget.noise_db, nbytes) for r in sel]
+                out.append({"range_m": [round(float(edges[b]), 1), round(float(edges[b + 1]), 1)],
+                            "fates": int(sel.size), "delivery_ratio": round(float(np.mean(p)), 4)})
     an.report["channel"]["by_range_straight_line"] = out

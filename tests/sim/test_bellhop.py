@@ -13,14 +13,24 @@
 
 from __future__ import annotations
 
+import builtins
+import json
 import math
+from pathlib import Path
 
 import msgspec
 import numpy as np
 
-from netem import bellhop
+from fleet.cli import main
+from fleet.runner import run
+from netem import bellhop, physics
 from netem.physics import thorp_db_per_km
+from shoal import messages
+from shoal import scenario as sc
 from shoal.ocean import OceanCfg
+from viz.mcap_io import read_recording
+
+SHALLOW = Path(__file__).resolve().parents[2] / "scenarios" / "shallow-bellhop.toml"
 
 C0 = 1500.0
 ABSORBING = {"c_mps": 1500.0, "density_gcc": 1.0, "attenuation_db_per_wavelength": 0.0}
@@ -100,3 +110,61 @@ def _solve(fn, lo: float = 1.0, hi: float = 5000.0) -> float:
         else:
             hi = mid
     return 0.5 * (lo + hi)
+
+
+def test_analyze_reads_a_bellhop_run_without_pelagic_and_sets_the_straight_line_beside(
+        tmp_path, monkeypatch, capsys):
+    """`shoal analyze` of a BELLHOP recording: no pelagic needed (the scenario is read, not
+    run); ``by_range_straight_line`` is, per range bin of ``by_range``, the mean over its fates
+    of 1 - PER of the straight-line chain at the fate's slant range (here recomputed from the
+    formulas: 20 log r + Thorp, the noise, BPSK's BER, independent bit errors), and fig4 is
+    drawn. The source level is lowered to 160 dB so that the straight line loses frames at 3 km."""
+    monkeypatch.setenv("SHOAL_CACHE_DIR", str(tmp_path / "cache"))
+    scn = sc.load(SHALLOW, ["clock.duration_s=200", "channel.modem_params.source_level_db=160",
+                            "ocean.table.depth_step_m=10", "ocean.table.range_step_m=50",
+                            "ocean.table.max_range_m=3500"])
+    out = tmp_path / "run.mcap"
+    run(scn, out, foxglove=False)
+
+    real = builtins.__import__
+
+    def no_pelagic(name, *a, **kw):
+        if name == "pelagic" or name.startswith("pelagic."):
+            raise ImportError("No module named 'pelagic'")
+        return real(name, *a, **kw)
+
+    monkeypatch.setattr(builtins, "__import__", no_pelagic)
+    plots = tmp_path / "plots"
+    assert main(["analyze", str(out), "--json", "--plots", str(plots)]) == 0
+    report = json.loads(capsys.readouterr().out)
+    fig4 = plots / "fig4_delivery_vs_range.png"
+    assert fig4.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig4.stat().st_size > 10_000
+
+    ch = report["channel"]
+    straight, bellhop_bins = ch["by_range_straight_line"], ch["by_range"]
+    assert [b["range_m"] for b in straight] == [b["range_m"] for b in bellhop_bins]
+    assert [b["fates"] for b in straight] == [b["fates"] for b in bellhop_bins]
+    assert sum(b["fates"] for b in straight) == ch["fates"]          # no MAC drops here: every fate
+
+    modem, snr = scn.channel.modem, scn.channel.snr
+    f = modem.center_khz
+    thorp = 0.11 * f * f / (1 + f * f) + 44 * f * f / (4100 + f * f) + 2.75e-4 * f * f + 0.003   # dB/km
+    noise = physics.noise_level_db(f, modem.bandwidth_khz * 1e3, snr.shipping, snr.wind_mps)
+    bits = 8 * (modem.header_bytes + 31)                       # the 31-byte coordination frame
+    ranges = np.array([e.range_m for _, e in read_recording(out).of_type(messages.ChannelEvent)])
+    # eight equal bins from the least range to the greatest; the greatest in the last
+    lo, hi = ranges.min(), ranges.max()
+    which = np.minimum(np.floor((ranges - lo) / (hi - lo) * 8).astype(int), 7)
+    filled = [k for k in range(8) if (which == k).any()]
+    assert len(filled) == len(straight) >= 2
+    for k, b in zip(filled, straight, strict=True):
+        r = ranges[which == k]
+        assert b["fates"] == r.size
+        assert b["range_m"] == [round(lo + k * (hi - lo) / 8, 1), round(lo + (k + 1) * (hi - lo) / 8, 1)]
+        snr_db = modem.source_level_db - (20 * np.log10(r) + thorp * r / 1000) - noise
+        ebn0 = 10 ** ((snr_db + 10 * np.log10(modem.bandwidth_khz * 1e3 / modem.bitrate_bps)) / 10)
+        ber = 0.5 * np.array([math.erfc(math.sqrt(x)) for x in ebn0])
+        expected = float(np.mean((1 - ber) ** bits))
+        assert abs(b["delivery_ratio"] - expected) < 1e-4, (b, expected)
+    far = straight[-1]
+    assert far["range_m"][0] > 2500 and 0.3 < far["delivery_ratio"] < 0.95, far   # not all or nothing
