@@ -20,6 +20,7 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
+import pytest
 
 from fleet.cli import main
 from fleet.runner import run
@@ -168,3 +169,71 @@ def test_analyze_reads_a_bellhop_run_without_pelagic_and_sets_the_straight_line_
         assert abs(b["delivery_ratio"] - expected) < 1e-4, (b, expected)
     far = straight[-1]
     assert far["range_m"][0] > 2500 and 0.3 < far["delivery_ratio"] < 0.95, far   # not all or nothing
+
+
+def _lloyd_tl(surface: str, f_khz: float, zs: float, zr: float) -> tuple[np.ndarray, np.ndarray]:
+    """The coherent loss of a source near the surface, 60 m - 1 km every 0.5 m."""
+    oc = _ocean(depth_m=5000.0, profile={"depth_m": [0.0, 5000.0], "c_mps": [C0, C0]}, bottom=ABSORBING,
+                surface=surface,
+                table={"max_range_m": 1000.0, "range_step_m": 0.5, "depth_step_m": 2500.0, "beams": 4001})
+    g = bellhop.Grid(np.array([zs]), np.array([zr]), np.arange(60.0, 1000.0, 0.5))
+    doc = bellhop.case_document(oc, f_khz, g, run="coherent")
+    assert doc["surface"] == surface
+    doc["bellhop"]["angles"] = {"from": -60.0, "to": 60.0, "count": 4001}
+    doc["receivers"]["range"] = {"from": 60.0, "to": 999.5, "count": len(g.ranges)}
+    return g.ranges, bellhop.run_case(doc).field.transmission_loss()[0, 0]
+
+
+def test_a_rigid_surface_turns_lloyds_nulls_into_maxima():
+    """A rigid surface reflects without the pressure-release surface's sign change: the image
+    path adds in phase where it cancelled, k (R2 - R1) = 2 pi m, and cancels at odd
+    multiples of pi instead."""
+    f_khz, zs, zr = 1.0, 5.0, 50.0
+    r, vacuum = _lloyd_tl("vacuum", f_khz, zs, zr)
+    _, rigid = _lloyd_tl("rigid", f_khz, zs, zr)
+    k = 2 * math.pi * f_khz * 1e3 / C0
+    phase = lambda x: k * (math.hypot(x, zr + zs) - math.hypot(x, zr - zs))  # noqa: E731
+    # the two-path field with the rigid surface's image in phase
+    r1, r2 = np.hypot(r, zr - zs), np.hypot(r, zr + zs)
+    two_path = -20 * np.log10(np.abs(np.exp(1j * k * r1) / r1 + np.exp(1j * k * r2) / r2))
+    for m in (1, 2, 3):
+        at = _solve(lambda x, m=m: phase(x) - 2 * math.pi * m)
+        i = np.argmin(np.abs(r - at))
+        assert vacuum[i] - rigid[i] > 15, (m, vacuum[i], rigid[i])   # a null there, a maximum here
+        assert abs(rigid[i] - two_path[i]) < 0.5, (m, rigid[i], two_path[i])
+    # and the whole curve is the two-path one (its maxima are too flat to locate to 2 %)
+    off = np.abs(rigid - two_path)[r >= 100.0]
+    assert np.median(off) < 0.2 and np.percentile(off, 90) < 0.5, (np.median(off), np.percentile(off, 90))
+    for m in (0, 1, 2):
+        null = _solve(lambda x, m=m: phase(x) - (2 * m + 1) * math.pi)
+        near = (r > 0.85 * null) & (r < 1.15 * null)
+        found = r[near][np.argmax(rigid[near])]
+        assert abs(found - null) / null < 0.02, (m, found, null)
+        assert rigid[near].max() > np.median(rigid[near]) + 15
+
+
+def test_a_teos10_profile_is_gsw_at_the_table_depths():
+    """Temperatures and salinities through TEOS-10: the BELLHOP case's sound speeds are gsw's
+    at each depth of the table (here from the in-situ temperature through the full Gibbs
+    function, gsw.sound_speed_t_exact, a second way to the value, which gsw's 75-term
+    expression meets within 0.14 m/s in this warm surface water), and differ from Mackenzie's."""
+    gsw = pytest.importorskip("gsw")
+    depths, temps, lat = [0.0, 20.0, 50.0, 120.0], [24.0, 19.0, 12.0, 8.0], 45.0
+    sal = [36.0, 35.5, 35.0, 34.8]
+    prof = {"depth_m": depths, "temperature_c": temps, "salinity_psu": sal, "model": "teos10",
+            "latitude_deg": lat}
+    oc = _ocean(depth_m=100.0, profile=prof)
+    pts = bellhop.profile_points(oc)
+    doc = bellhop.case_document(oc, 25.0)
+    assert doc["media"][0]["ssp"] == [[d, c] for d, c in pts]
+    assert [d for d, _ in pts] == [0.0, 20.0, 50.0, 100.0]        # cut at the floor
+    for (d, c), t, s in zip(pts[:3], temps, sal, strict=False):
+        p = gsw.p_from_z(-d, lat)
+        sa = gsw.SA_from_SP(s, p, 0.0, lat)
+        assert c == pytest.approx(float(gsw.sound_speed(sa, gsw.CT_from_t(sa, t, p), p)), abs=1e-9)
+        assert abs(c - float(gsw.sound_speed_t_exact(sa, t, p))) < 0.2, d
+    # the floor (100 m) lies between the table's 50 and 120 m: interpolated there
+    assert pts[3][1] == np.interp(100.0, depths, [c for _, c in pts[:3]] + [
+        physics.teos10_mps(temps[3], sal[3], 120.0, lat)])
+    mack = bellhop.profile_points(_ocean(depth_m=100.0, profile=prof | {"model": "mackenzie"}))
+    assert max(abs(a[1] - b[1]) for a, b in zip(pts, mack, strict=True)) > 0.05     # 0.085 m/s here
