@@ -16,6 +16,7 @@ from __future__ import annotations
 import builtins
 import json
 import math
+import re
 from pathlib import Path
 
 import msgspec
@@ -237,3 +238,46 @@ def test_a_teos10_profile_is_gsw_at_the_table_depths():
         physics.teos10_mps(temps[3], sal[3], 120.0, lat)])
     mack = bellhop.profile_points(_ocean(depth_m=100.0, profile=prof | {"model": "mackenzie"}))
     assert max(abs(a[1] - b[1]) for a, b in zip(pts, mack, strict=True)) > 0.05     # 0.085 m/s here
+
+
+def test_the_readme_tables_of_the_shallow_bellhop_scenario(tmp_path, monkeypatch):
+    """scenarios/shallow-bellhop.toml for 1000 s under each law the README's table lists:
+    every figure printed there (settle times, final error, fleet speed, delivery ratio), and
+    the delivery ratio by range beside the straight line's, to the printed precision."""
+    from fleet.commands.analyze import _straight_line_beside
+    from tests.readme_tables import number, printed, table
+    from viz.analysis import analyze
+
+    monkeypatch.setenv("SHOAL_CACHE_DIR", str(tmp_path / "cache"))
+    laws = table("law (shallow-bellhop)")
+    assert len(laws) == 3
+    for law, settle1, settle01, final, speed, delivery in laws:
+        sets = []
+        if law.startswith("`remark6`"):
+            tau = re.search(r"τ̂ = (\d+(?:\.\d+)?) s", law).group(1)
+            sets = ["coordination.law=remark6", f"coordination.assumed_delay_s={tau}"]
+        else:
+            assert law == "`stamped` (the scenario)", law
+        out = tmp_path / f"{len(sets)}-{law[:12]}.mcap"
+        run(sc.load(SHALLOW, sets), out, foxglove=False)
+        rec = read_recording(out)
+        an = analyze(rec)
+        rep = an.report
+        co = rep["coordination"]
+        for cell, value in ((settle1, co["worst_settle_1_s"]), (settle01, co["worst_settle_0.1_s"])):
+            assert (cell == "never") if value is None else (printed(value, cell) == cell), (law, cell, value)
+        assert printed(co["worst_final"], number(final)) == number(final), (law, co["worst_final"])
+        v = rep["speed"]["fleet_mean_gamma_dot_last_fifth"]
+        assert printed(v, number(speed)) == number(speed), (law, v)
+        assert printed(rep["channel"]["delivery_ratio"], delivery) == delivery, law
+        if law.startswith("`stamped`"):
+            _straight_line_beside(an, rec)
+            ch = rep["channel"]
+            rows = table("range [m] (shallow-bellhop)")
+            assert len(rows) == len(ch["by_range"]) == len(ch["by_range_straight_line"])
+            for (rng, fates, bh, straight), b, s in zip(rows, ch["by_range"], ch["by_range_straight_line"],
+                                                         strict=True):
+                assert rng.split(" ")[0] == "–".join(f"{x:.1f}" for x in b["range_m"]), (rng, b)
+                assert int(fates) == b["fates"] == s["fates"]
+                assert printed(b["delivery_ratio"], bh) == bh
+                assert printed(s["delivery_ratio"], straight) == straight
