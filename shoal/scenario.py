@@ -22,6 +22,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 from shoal import modems
+from shoal import ocean as ocean_mod
 from shoal.config import (
     MAX_TIME_S,
     Angle,
@@ -45,6 +46,7 @@ from shoal.config import (
 from shoal.config import Cfg as _Cfg
 from shoal.keys import ID_RE, RESERVED_IDS
 from shoal.modems import ModemCfg
+from shoal.ocean import OceanCfg
 
 Vec3 = tuple[float, float, float]
 VehicleId = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_-]{1,8}$")]
@@ -142,7 +144,9 @@ class MacCfg(_Cfg):
 class ChannelCfg(_Cfg):
     latency_s: NonNegSeconds = 0.0
     modem: ModemCfg = ModemCfg()     # input: a preset name or a table, plus [channel.modem_params]
-    propagation: bool = True         # add range / c to every delay (off: the seed paper's abstraction)
+    # add range / c to every delay (off: the seed paper's abstraction); "bellhop": the delay
+    # and the loss from a BELLHOP table of the scenario's [ocean] (netem.bellhop)
+    propagation: bool | Literal["bellhop"] = True
     sound_speed: SoundSpeedCfg = SoundSpeedCfg()
     max_range_m: Distance | None = None
     outage: OutageCfg | None = None
@@ -272,6 +276,7 @@ class Scenario(_Cfg, kw_only=True):
     channel: ChannelCfg = ChannelCfg()
     path_following: PathFollowingCfg = PathFollowingCfg()
     paths: dict[str, PathCfg] = {}
+    ocean: OceanCfg | None = None      # read when channel.propagation = "bellhop" (shoal.ocean)
     vehicle: Annotated[list[VehicleCfg], msgspec.Meta(min_length=1)]
 
     def vehicle_params(self, v: VehicleCfg) -> VehicleParams:
@@ -412,11 +417,13 @@ def parse_toml(text: str, source: str = "<scenario>") -> dict[str, Any]:
 
 
 def from_raw(raw: dict[str, Any], overrides: list[str] = (), *,
-             external_neighbours: tuple[str, ...] = ()) -> Scenario:
+             external_neighbours: tuple[str, ...] = (), reading: bool = False) -> Scenario:
     """Validate a raw table (after ``overrides``).
 
     ``external_neighbours``: ids of vehicles whose ``hears`` may name vehicles that
     are not in the file (a vehicle joining a running fleet may hear other joiners).
+    ``reading``: the scenario of a recording, to be read, not run: the optional packages
+    only running needs (the bellhop extra, gsw) are not asked for.
     """
     raw = copy.deepcopy(raw)
     for assignment in overrides:
@@ -430,7 +437,7 @@ def from_raw(raw: dict[str, Any], overrides: list[str] = (), *,
     except msgspec.ValidationError as exc:
         raise translate(exc) from None
     check_finite(scn, "")
-    _validate(scn, set(external_neighbours))
+    _validate(scn, set(external_neighbours), extras=not reading)
     return scn
 
 
@@ -478,7 +485,7 @@ def to_builtins(scn: Scenario) -> dict[str, Any]:
     return msgspec.to_builtins(scn)
 
 
-def _validate(scn: Scenario, external: set[str] = frozenset()) -> None:
+def _validate(scn: Scenario, external: set[str] = frozenset(), extras: bool = True) -> None:
     ids = [v.id for v in scn.vehicle]
     seen: set[str] = set()
     for i, v in enumerate(scn.vehicle):
@@ -523,6 +530,7 @@ def _validate(scn: Scenario, external: set[str] = frozenset()) -> None:
     if 1.0 / c.nav_rate_hz < c.dt_s * (1 - 1e-9):
         raise ScenarioError("clock.nav_rate_hz", "nav period must be at least one step (dt_s)")
     _validate_channel(scn.channel)
+    ocean_mod.validate(scn, extras=extras)
 
 
 def _validate_channel(ch: ChannelCfg) -> None:
