@@ -38,6 +38,7 @@ class RunResult:
     delivered: int = 0
     dropped: dict[str, int] = field(default_factory=dict)   # fates by drop reason
     in_flight: int = 0                 # delivered after the end of the run: no fate yet
+    energy_j: dict[str, float] = field(default_factory=dict)   # per vehicle's modem (its power figures)
 
     @property
     def final_coordination_error(self) -> float:
@@ -103,11 +104,14 @@ def run(
             for kind, count in role.rejected().items():
                 rejected[f"{role.id}.{kind}"] = count
         st = netem.channel.stats
+        md = scn.channel.modem
+        energy = netem.channel.energy_j(driver.steps * dt_ns) if md.tx_w or md.rx_w or md.idle_w else {}
         if writer is not None:
             writer.add_metadata(
                 "shoal.run",
                 {"steps": driver.steps, "frames_sent": st.frames, "delivered": st.delivered,
                  **{f"dropped.{r}": c for r, c in sorted(st.dropped.items())},
+                 **{f"energy_j.{v}": f"{j:.6f}" for v, j in energy.items()},
                  **{f"rejected.{k}": c for k, c in sorted(rejected.items())}},
             )
         comp.close()
@@ -120,5 +124,5 @@ def run(
         v_L=scn.fleet.speed, frames_sent=st.frames,
         fates=st.delivered + sum(st.dropped.values()), delivered=st.delivered,
         dropped={r: c for r, c in sorted(st.dropped.items()) if c},
-        in_flight=netem.channel.pending,
+        in_flight=netem.channel.pending, energy_j=energy,
     )

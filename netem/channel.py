@@ -23,6 +23,11 @@ interfere with nothing). Fates decided at arrival, once every frame that could
 overlap it has been submitted: ``half_duplex``, ``collision``, ``bit_errors`` with the
 SINR (``netem.interference``).
 
+The link layer (``netem.link``: ARQ with acks, fragmentation) hands the modem frames of
+its own, acks and repetitions and fragments, at times that follow from earlier fates; they
+go through the same MAC and loss processes. ``due`` runs them in time order among the
+arrivals, and only once every frame sent before them is known (``known_ns``).
+
 Each fate is decided once, by one piece of code: a plain-Python loop over the
 receivers. (A numpy batch path for frames with many receivers made the same
 decisions a second time. Without it, bench/bench_channel.py's 50 vehicles hearing 49
@@ -37,8 +42,11 @@ import math
 from collections import Counter
 from dataclasses import dataclass, field
 
+import msgspec
+
 from netem import physics
 from netem.interference import Interference, Reception
+from netem.link import MAX_FRAGMENTS, Session, Tag, ack_gap_s, draw_counter, fragments_of, timeout_ns
 from netem.loss import EVERYONE, NOBODY, Link, LinkBudget, Losses, Outages
 from netem.mac import SUPERSEDED, Mac
 from shoal import messages as m
@@ -49,8 +57,9 @@ Vec3 = tuple[float, float, float]
 END_NS = 2**63 - 1                       # after every arrival
 Event = m.ChannelEvent
 # events are built positionally below (twice as fast as keywords): pin the field order
-assert Event.__struct_fields__ == ("t_ns", "src", "dst", "seq", "t_tx_ns", "fate", "reason", "t_rx_ns",
-                                   "range_m", "snr_db", "t_start_ns", "airtime_s")
+assert Event.__struct_fields__[:13] == ("t_ns", "src", "dst", "seq", "t_tx_ns", "fate", "reason", "t_rx_ns",
+                                        "range_m", "snr_db", "t_start_ns", "airtime_s", "owtt_range_m")
+_replace = msgspec.structs.replace
 
 
 @dataclass(slots=True)
@@ -58,6 +67,12 @@ class ChannelStats:
     frames: int = 0
     delivered: int = 0
     dropped: Counter = field(default_factory=Counter)
+    messages: int = 0                  # AcommsRx handed to receivers (a fragmented message: once)
+    arq: Counter = field(default_factory=Counter)    # ARQ outcomes: acked, failed, abandoned
+    transmissions: int = 0             # link-layer transmissions: first, repetitions, fragments
+    acks: int = 0                      # acks put on air
+    tx_ns: Counter = field(default_factory=Counter)  # per vehicle: time on air (energy)
+    rx_ns: Counter = field(default_factory=Counter)  # per vehicle: time receiving signal (energy)
 
 
 def sound_speed_mps(cfg: ChannelCfg, depth_m: float) -> float:
@@ -79,6 +94,11 @@ class AcousticChannel:
         self._queue: list[tuple[int, int, Reception]] = []
         self._order = 0                     # ties in arrival time leave in submission order
         self._max_air_ns = 0                # the longest frame on air so far (outlives configure)
+        self._actions: list[tuple[int, int, object, object]] = []   # (t, order, fn, arg): link layer
+        self._sessions: dict[str, Session] = {}                     # sender -> its message under way
+        self._got: dict[tuple[str, str], dict[int, set[int]]] = {}   # (src, dst) -> seq -> fragments held
+        self._ack_links: dict[tuple[str, str], Link] = {}
+        self._early: list = []              # what the link layer's actions gave before a submit
         self.stats = ChannelStats()
         # the two parts with state: who is on air, what is arriving where
         self.mac = Mac(cfg, list(hears))
@@ -100,6 +120,8 @@ class AcousticChannel:
         self.interference.configure(cfg, self.budget)
         self._c_const = cfg.sound_speed.c_mps if cfg.sound_speed.model == "constant" else None
         self._c_cache: dict[int, float] = {}
+        self._assumed_c = cfg.ranging.assumed_c_mps if cfg.ranging is not None else None
+        self._link_layer = cfg.arq is not None or cfg.fragment
 
     def set_topology(self, hears: dict[str, list[str]]) -> None:
         """``hears[dst]`` lists the senders ``dst`` receives from."""
@@ -151,30 +173,64 @@ class AcousticChannel:
             self.stats.dropped[reason] += len(receivers)
         return [Event(t_tx_ns, src, dst, seq, t_tx_ns, "dropped", reason) for dst in receivers]
 
+    def _air(self, n: int) -> tuple[float, int]:
+        air = self._airtime.get(n)
+        if air is None:
+            air_s = self.modem.airtime_s(n)
+            air = self._airtime[n] = (air_s, s_to_ns(air_s))
+            self._max_air_ns = max(self._max_air_ns, air[1])
+        return air
+
     def submit(
         self, src: str, seq: int, t_tx_ns: int, frame: bytes,
         positions: dict[str, Vec3] | None = None,
-    ) -> list[m.ChannelEvent]:
+    ) -> list[m.ChannelEvent | m.ArqOutcome]:
         """Decide what can be decided at transmit; queue the rest for ``due``.
 
         Returns the drops decided now (their fate is final at transmit).
         """
+        if self._actions and self._actions[0][0] < t_tx_ns:
+            # the link layer's actions before this frame go first (every frame before it is
+            # in); what they give leaves with the next ``due``
+            horizon = self.final_horizon_ns(t_tx_ns)
+            self._early += self.due(END_NS if horizon is None else horizon, t_tx_ns, early=True)
         self.stats.frames += 1
-        md = self.modem
         n = len(frame)
-        if n > md.max_frame_bytes:
+        too_long = n > self.modem.max_frame_bytes
+        if too_long and (not self.cfg.fragment or -(-n // self.modem.max_frame_bytes) > MAX_FRAGMENTS):
             return self._drop_all(src, seq, t_tx_ns, "too_long")
-        mac = self.mac
-        t_start = mac.start_ns(src, t_tx_ns)
+        t_start = self.mac.start_ns(src, t_tx_ns)
         if t_start is None:
             return self._drop_all(src, seq, t_tx_ns, "modem_busy")
-        air = self._airtime.get(n)
-        if air is None:
-            air_s = md.airtime_s(n)
-            air = self._airtime[n] = (air_s, s_to_ns(air_s))
-            self._max_air_ns = max(self._max_air_ns, air[1])
-        air_s, air_ns = air
+        if not self._link_layer:
+            return self._radiate(src, seq, seq, t_tx_ns, t_start, frame, positions, None)
+        # the link layer: this frame replaces the sender's message under way, if any
+        events: list = self._abandon(src, t_tx_ns)
+        arq = self.cfg.arq
+        session = Session(src, seq, t_tx_ns, frame, fragments_of(frame, self.modem.max_frame_bytes), positions,
+                          list(self._receivers.get(src, ())), arq)
+        if arq is not None:
+            session.timeout_ns = [timeout_ns(self.cfg, arq, len(p), len(session.receivers)) for p in session.pieces]
+            session.gap_ns = s_to_ns(ack_gap_s(self.cfg, arq))
+        self._sessions[src] = session
+        events += self._send(session, t_tx_ns, t_start)
+        return events
+
+    def _radiate(
+        self, src: str, seq: int, draw: int, t_tx_ns: int, t_start: int, frame: bytes,
+        positions: dict[str, Vec3] | None, tag: Tag | None,
+    ) -> list[m.ChannelEvent]:
+        """A frame the MAC has accepted: on air from ``t_start``, one fate per receiver of
+        ``src`` (drops decided now returned, the rest queued). ``draw``: the counter of its
+        random draws (``seq`` for every frame but the link layer's repetitions and fragments)."""
+        md = self.modem
+        n = len(frame)
+        air_s, air_ns = self._air(n)
+        mac = self.mac
         waiting = mac.on_air(src, t_tx_ns, t_start, air_ns)
+        stats = self.stats
+        stats.tx_ns[src] += air_ns
+        rx_ns = stats.rx_ns
         interference = self.interference
         if interference.half_duplex:
             interference.transmitting(src, t_start, t_start + air_ns)
@@ -191,7 +247,7 @@ class AcousticChannel:
         check, sinr = interference.active, interference.sinr
         nbytes = md.header_bytes + n
         sqrt = math.sqrt
-        stats_dropped, queue, push, order = self.stats.dropped, self._queue, heapq.heappush, self._order
+        stats_dropped, queue, push, order = stats.dropped, self._queue, heapq.heappush, self._order
         t_air_start = t_start + self.latency_ns
         events: list[m.ChannelEvent] = []
         for dst, link in fanout:
@@ -214,11 +270,12 @@ class AcousticChannel:
                 events.append(Event(t_tx_ns, src, dst, seq, t_tx_ns, "dropped", early, None, rng, None,
                                     t_start))
                 continue
+            rx_ns[dst] += air_ns
             power = snr = None
             if budget is not None and rng is not None:
                 power = budget.level_db(rng)
                 snr = power - budget.noise_db
-            reason = losses.reason(link, seq, t_start, snr, nbytes) if lossy else None
+            reason = losses.reason(link, draw, t_start, snr, nbytes) if lossy else None
             travel_s = 0.0
             if rng is not None and propagation:
                 travel_s = rng / (c_const or speed(0.5 * (src_pos[2] + dst_pos[2])))
@@ -226,14 +283,16 @@ class AcousticChannel:
                 stats_dropped[reason] += 1
                 events.append(Event(t_tx_ns, src, dst, seq, t_tx_ns, "dropped", reason, None, rng, snr,
                                     t_start, air_s))
-                if not check:
+                if waiting is None and not check:
                     continue
             t_arr = t_air_start + int(round((travel_s + air_s) * 1e9))
             rec = Reception(src, dst, seq, t_tx_ns, t_start, t_arr - air_ns, t_arr, rng, travel_s, power,
                             10 ** (power / 10) if sinr and power is not None else 0.0, snr, frame, nbytes,
-                            air_s, link, reason)
+                            air_s, link, reason, draw, tag)
             if waiting is not None:   # until its slot a newer frame may supersede it: then it
                 waiting.append(rec)   # never radiates, whatever its fate (netem.mac)
+            if reason is not None and not check:
+                continue
             if check:             # a frame lost at the receiver still radiates: it interferes
                 interference.arriving(rec)
                 if reason is not None:
@@ -241,7 +300,184 @@ class AcousticChannel:
             push(queue, (t_arr, order, rec))
             order += 1
         self._order = order
+        if tag is not None and events:
+            events = [_replace(ev, attempt=tag.attempt if tag.session.arq is not None else None,
+                               fragment=tag.fragment if tag.session.k > 1 else None,
+                               fragments=tag.session.k if tag.session.k > 1 else None) for ev in events]
         return events
+
+    # -- the link layer (netem.link) ------------------------------------------------------
+    def _schedule(self, t_ns: int, fn, arg) -> None:
+        heapq.heappush(self._actions, (t_ns, self._order, fn, arg))
+        self._order += 1
+
+    def _abandon(self, src: str, t_ns: int) -> list[m.ArqOutcome]:
+        """A new frame of ``src`` replaces its message under way."""
+        old = self._sessions.pop(src, None)
+        if old is None or not old.alive:
+            return []
+        old.alive = False
+        return self._outcomes(old, t_ns, "abandoned", old.pending)
+
+    def _outcomes(self, s: Session, t_ns: int, outcome: str, dsts) -> list[m.ArqOutcome]:
+        if s.arq is None:
+            return []
+        out = [m.ArqOutcome(t_ns=t_ns, src=s.src, dst=dst, seq=s.seq, outcome=outcome, attempts=s.attempt + 1,
+                            fragment=s.fragment if s.k > 1 else None) for dst in sorted(dsts)]
+        self.stats.arq[outcome] += len(out)
+        if outcome != "acked":
+            s.pending.clear()
+        return out
+
+    def _send(self, s: Session, t_tx_ns: int, t_start: int) -> list[m.ChannelEvent]:
+        """Transmission ``s.attempt`` of fragment ``s.fragment``, accepted by the MAC at ``t_start``."""
+        piece = s.pieces[s.fragment]
+        if s.attempt == 0:
+            s.pending = set(s.receivers) if s.arq is not None else set()
+        self.stats.transmissions += 1
+        tag = Tag(s, s.fragment, s.attempt)
+        events = self._radiate(s.src, s.seq, draw_counter(s.seq, s.attempt, s.fragment), t_tx_ns, t_start,
+                               piece, s.positions, tag)
+        if s.arq is not None:
+            if s.pending:
+                self._schedule(t_start + s.timeout_ns[s.fragment], self._act_timer, tag)
+            else:                          # nobody to wait for: the next fragment once on air
+                self._schedule(t_start + self._air(len(piece))[1], self._act_next, s)
+        else:
+            self._schedule(t_start + self._air(len(piece))[1], self._act_next, s)
+        return events
+
+    def _act_send(self, t_ns: int, s: Session) -> list:
+        """Hand ``s``'s current transmission to the modem (once it is free)."""
+        if not s.alive:
+            return []
+        busy = self.mac.busy_until(s.src)
+        if busy > t_ns:
+            self._schedule(busy, self._act_send, s)
+            return []
+        t_start = self.mac.start_ns(s.src, t_ns)
+        return self._send(s, t_ns, t_start)
+
+    def _act_next(self, t_ns: int, s: Session) -> list:
+        """The current fragment is done with: the next one, or the end of the message."""
+        if not s.alive:
+            return []
+        if s.fragment + 1 < s.k:
+            s.fragment += 1
+            s.attempt = 0
+            return self._act_send(t_ns, s)
+        s.alive = False
+        if self._sessions.get(s.src) is s:
+            del self._sessions[s.src]
+        return []
+
+    def _act_timer(self, t_ns: int, tag: Tag) -> list:
+        s = tag.session
+        if not s.alive or s.fragment != tag.fragment or s.attempt != tag.attempt or not s.pending:
+            return []
+        if s.attempt < s.arq.retries:
+            s.attempt += 1
+            return self._act_send(t_ns, s)
+        return self._outcomes(s, t_ns, "failed", s.pending) + self._act_next(t_ns, s)
+
+    def _ack_link(self, src: str, dst: str) -> Link:
+        link = self._ack_links.get((src, dst))
+        if link is None:
+            link = self._ack_links[(src, dst)] = Link(self.seed, src, dst, prefix="ack_")
+        return link
+
+    def _act_ack(self, t_ns: int, arg: tuple[Tag, Reception]) -> list:
+        """The receiver of ``rec`` acks it to its sender, from ``t_ns``."""
+        tag, data = arg
+        s, acker, to = tag.session, data.dst, data.src
+        n = s.arq.ack_bytes
+        air_s, air_ns = self._air(n)
+        draw = draw_counter(s.seq, tag.attempt, tag.fragment)
+        frag = tag.fragment if s.k > 1 else None
+        k = s.k if s.k > 1 else None
+        stats = self.stats
+
+        def dropped(reason: str, rng=None, snr=None, air=None) -> list:
+            stats.dropped[reason] += 1
+            return [Event(t_ns, acker, to, s.seq, t_ns, "dropped", reason, None, rng, snr, t_ns, air, None, True,
+                          tag.attempt, frag, k)]
+
+        if not self.mac.immediate(acker, t_ns, air_ns):
+            return dropped("modem_busy")
+        stats.acks += 1
+        stats.tx_ns[acker] += air_ns
+        interference = self.interference
+        if interference.half_duplex:
+            interference.transmitting(acker, t_ns, t_ns + air_ns)
+        rng = data.range_m
+        if rng is not None and self.cfg.max_range_m is not None and rng > self.cfg.max_range_m:
+            return dropped("out_of_range", rng)
+        if self.outages.active:
+            down = self.outages.down(acker, t_ns)
+            if down is EVERYONE or to in down:
+                return dropped("outage", rng)
+        stats.rx_ns[to] += air_ns
+        power, snr = data.power_db, data.snr_db
+        link = self._ack_link(acker, to)
+        nbytes = self.modem.header_bytes + n
+        reason = self.losses.reason(link, draw, t_ns, snr, nbytes) if self.losses.active else None
+        t_arr = t_ns + self.latency_ns + int(round((data.travel_s + air_s) * 1e9))
+        rec = Reception(acker, to, s.seq, t_ns, t_ns, t_arr - air_ns, t_arr, rng, data.travel_s, power,
+                        10 ** (power / 10) if interference.sinr and power is not None else 0.0, snr, b"", nbytes,
+                        air_s, link, reason, draw, Tag(s, tag.fragment, tag.attempt, acker))
+        events = dropped(reason, rng, snr, air_s) if reason is not None else []
+        if interference.active:
+            interference.arriving(rec)
+        if reason is None:
+            heapq.heappush(self._queue, (t_arr, self._order, rec))
+            self._order += 1
+        return events
+
+    def _arrived(self, rec: Reception, reason: str | None) -> list[tuple[m.AcommsRx | None, m.Message]]:
+        """A link-layer frame's fate at its arrival (``reason`` None: it arrived intact), and
+        the sender's outcome an ack decides."""
+        tag = rec.tag
+        s = tag.session
+        frag = tag.fragment if s.k > 1 else None
+        k = s.k if s.k > 1 else None
+        attempt = tag.attempt if s.arq is not None else None
+        base = (rec.t_arrival_ns, rec.src, rec.dst, rec.seq, rec.t_tx_ns)
+        if reason is not None:
+            self.stats.dropped[reason] += 1
+            return [(None, Event(*base, "dropped", reason, None, rec.range_m, rec.snr_db, rec.t_start_ns,
+                                 rec.airtime_s, None, tag.acker is not None, attempt, frag, k))]
+        if tag.acker is not None:            # an ack reached the sender
+            self.stats.delivered += 1
+            out: list = [(None, Event(*base, "delivered", None, rec.t_arrival_ns, rec.range_m, rec.snr_db,
+                                      rec.t_start_ns, rec.airtime_s, None, True, attempt, frag, k))]
+            if s.alive and s.fragment == tag.fragment and rec.src in s.pending:
+                s.pending.discard(rec.src)
+                out += [(None, o) for o in self._outcomes(s, rec.t_arrival_ns, "acked", [rec.src])]
+                if not s.pending:
+                    self._schedule(rec.t_arrival_ns, self._act_next, s)
+            return out
+        if s.arq is not None:                # the receiver acks every copy it gets intact
+            self._schedule(rec.t_arrival_ns + s.rank(rec.dst) * s.gap_ns, self._act_ack, (tag, rec))
+        held = self._got.setdefault((rec.src, rec.dst), {})
+        got = held.get(rec.seq)
+        if got is None:
+            got = held[rec.seq] = set()
+            while len(held) > 2:             # a sender's older messages can no longer complete
+                del held[min(held)]
+        if tag.fragment in got:
+            self.stats.dropped["duplicate"] += 1
+            return [(None, Event(*base, "dropped", "duplicate", None, rec.range_m, rec.snr_db, rec.t_start_ns,
+                                 rec.airtime_s, None, False, attempt, frag, k))]
+        got.add(tag.fragment)
+        self.stats.delivered += 1
+        owtt = rec.travel_s * self._assumed_c if self._assumed_c is not None and rec.range_m is not None else None
+        rx = None
+        if len(got) == s.k:
+            self.stats.messages += 1
+            rx = m.AcommsRx(rec.t_arrival_ns, rec.dst, rec.src, rec.seq, s.t_tx_ns, rec.travel_s, rec.range_m,
+                            s.frame, rec.snr_db, owtt)
+        return [(rx, Event(*base, "delivered", None, rec.t_arrival_ns, rec.range_m, rec.snr_db, rec.t_start_ns,
+                           rec.airtime_s, owtt, False, attempt, frag, k))]
 
     # -- when a fate is final ------------------------------------------------------------
     @property
@@ -258,7 +494,7 @@ class AcousticChannel:
         come has ``t_tx >= known``, so its modem starts at ``t_start >= known``. What it
         can change in a queued reception R, and therefore which R are safe:
 
-        - TDMA supersedes a frame of the same sender still waiting for its slot, i.e.
+        - TDMA and slotted ALOHA supersede a frame of the same sender still waiting for its slot, i.e.
           one with ``t_start > t_tx >= known``. R arrives no earlier than its
           ``t_start + min_delay``: every R arriving by ``known + min_delay`` started at
           or before ``known`` and can no longer be superseded.
@@ -272,7 +508,7 @@ class AcousticChannel:
         several rules the smallest lag holds.
         """
         lags = []
-        if self.mac.tdma:
+        if self.mac.waits:
             lags.append(self.min_delay_ns)
         if self.cfg.collisions != "none":
             lags.append(self.latency_ns)
@@ -287,34 +523,57 @@ class AcousticChannel:
         lag = self._finality_lag_ns()
         return None if lag is None else known_ns + lag
 
-    def release(self, known_ns: int) -> list[tuple[m.AcommsRx | None, m.ChannelEvent]]:
+    def release(self, known_ns: int) -> list[tuple[m.AcommsRx | None, m.Message]]:
         """``due`` up to ``final_horizon_ns(known_ns)`` (everything queued when unbounded):
         each delivery leaves as soon as its fate is final, possibly long before its
         arrival time, which it carries; the receiver holds it until then."""
         horizon = self.final_horizon_ns(known_ns)
-        return self.due(END_NS if horizon is None else horizon)
+        return self.due(END_NS if horizon is None else horizon, known_ns)
 
     def next_final_ns(self) -> int | None:
         """The smallest ``known_ns`` from which ``release(known_ns)`` includes the next
-        queued delivery (a live loop sleeps until then); None when nothing is queued.
-        With no limit on finality the delivery is final already: its ``t_tx_ns``."""
+        queued delivery or runs the link layer's next action (a live loop sleeps until
+        then); None when nothing is queued. With no limit on finality a delivery is final
+        already: its ``t_tx_ns``. An action at t runs once every frame sent before t is known."""
+        act = self._actions[0][0] if self._actions else None
         if not self._queue:
-            return None
+            return None if act is None else act + 1
         t_arrival, _, rec = self._queue[0]
+        if act is not None and act < t_arrival:      # the action comes first
+            return act + 1
         lag = self._finality_lag_ns()
-        return rec.t_tx_ns if lag is None else t_arrival - lag
+        nxt = rec.t_tx_ns if lag is None else t_arrival - lag
+        return nxt if act is None else min(nxt, act + 1)
 
-    def due(self, t_ns: int) -> list[tuple[m.AcommsRx | None, m.ChannelEvent]]:
+    def due(self, t_ns: int, known_ns: int | None = None, *,
+            early: bool = False) -> list[tuple[m.AcommsRx | None, m.Message]]:
         """Deliveries whose arrival time is at or before ``t_ns``, in arrival order
-        (arrival-time drops come out as events with ``rx`` None)."""
+        (arrival-time drops come out as events with ``rx`` None), given that every frame
+        handed over before ``known_ns`` (default ``t_ns``) has been submitted: the link
+        layer's actions before ``known_ns`` run among them in time order (an arrival first
+        when at the same time), their drops and outcomes in the list too."""
+        if known_ns is None:
+            known_ns = t_ns
         out = []
-        q, pop = self._queue, heapq.heappop
+        if self._early and not early:
+            out, self._early = self._early, []
+        q, pop, acts = self._queue, heapq.heappop, self._actions
         interference = self.interference
         check, arrival_fate = interference.active, interference.fate
-        dropped = self.stats.dropped
-        while q and q[0][0] <= t_ns:
-            rec = pop(q)[2]
+        dropped, assumed_c = self.stats.dropped, self._assumed_c
+        while True:
+            if q and q[0][0] <= t_ns and (not acts or q[0][0] <= acts[0][0]):
+                rec = pop(q)[2]
+            elif acts and acts[0][0] < known_ns:
+                t_act, _, fn, arg = pop(acts)
+                out += [(None, ev) for ev in fn(t_act, arg)]
+                continue
+            else:
+                break
             reason = SUPERSEDED if rec.fate == SUPERSEDED else (arrival_fate(rec) if check else None)
+            if rec.tag is not None:
+                out += self._arrived(rec, reason)
+                continue
             if reason is not None:
                 dropped[reason] += 1
                 out.append((None, Event(rec.t_arrival_ns, rec.src, rec.dst, rec.seq, rec.t_tx_ns,
@@ -322,18 +581,34 @@ class AcousticChannel:
                                         rec.airtime_s)))
                 continue
             self.stats.delivered += 1
+            self.stats.messages += 1
+            owtt = rec.travel_s * assumed_c if assumed_c is not None and rec.range_m is not None else None
             rx = m.AcommsRx(rec.t_arrival_ns, rec.dst, rec.src, rec.seq, rec.t_tx_ns, rec.travel_s,
-                            rec.range_m, rec.frame, rec.snr_db)
+                            rec.range_m, rec.frame, rec.snr_db, owtt)
             out.append((rx, Event(rec.t_arrival_ns, rec.src, rec.dst, rec.seq, rec.t_tx_ns, "delivered",
                                   None, rec.t_arrival_ns, rec.range_m, rec.snr_db, rec.t_start_ns,
-                                  rec.airtime_s)))
+                                  rec.airtime_s, owtt)))
         if check and out:
             # A pending reception begins no earlier than the first arrival in the queue
             # less the longest airtime (the queue is in arrival order, not begin order);
-            # frames not yet sent begin after t_ns.
+            # frames not yet sent, the link layer's included, begin after t_ns and the
+            # next action.
             earliest = q[0][0] - self._max_air_ns if q else t_ns
+            if acts:
+                earliest = min(earliest, acts[0][0])
             interference.prune(min(earliest, t_ns))
         return out
+
+    def energy_j(self, t_ns: int) -> dict[str, float]:
+        """Joules each vehicle's modem has drawn from t = 0 to ``t_ns``: tx_w x its time on air
+        + rx_w x its time receiving signal (every arrival that reaches it, delivered or not)
+        + idle_w x the rest (``ModemCfg.energy_j``; superseded frames never went on air)."""
+        st, mac, md = self.stats, self.mac, self.modem
+        ids = sorted(set(self._receivers) | {d for r in self._receivers.values() for d in r}
+                     | set(st.tx_ns) | set(st.rx_ns))
+        return {vid: md.energy_j((st.tx_ns[vid] - mac.superseded_air_ns.get(vid, 0)) * 1e-9,
+                                 (st.rx_ns[vid] - mac.superseded_rx_ns.get(vid, 0)) * 1e-9, t_ns * 1e-9)
+                for vid in ids}
 
     def next_due_ns(self) -> int | None:
         return self._queue[0][0] if self._queue else None

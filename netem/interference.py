@@ -51,6 +51,8 @@ class Reception:
     airtime_s: float
     link: Link
     fate: str | None = None      # a drop decided before arrival (the frame may still radiate)
+    draw: int = 0                # the counter of its random draws (netem.link: not always seq)
+    tag: object = None           # a link-layer frame's netem.link.Tag (None: a plain frame)
 
 
 class Interference:
@@ -105,7 +107,7 @@ class Interference:
         for o in interferers:
             i_lin += o.power_lin
         sinr_db = rec.power_db - 10 * math.log10(self._budget.noise_lin + i_lin)
-        if self._budget.bit_errors(rec.link, rec.seq, sinr_db, rec.n_bytes):
+        if self._budget.bit_errors(rec.link, rec.draw, sinr_db, rec.n_bytes):
             return "collision" if interferers else "bit_errors"
         return None
 

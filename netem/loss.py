@@ -9,7 +9,8 @@
   with transition *rates* in time rather than per packet, since acoustic traffic is
   sparse and irregular: P(stay good over dt) = [r + p e^{-(p+r) dt}] / (p + r).
 - ``bit_errors``: the SNR chain (source level, Thorp absorption, spreading, Wenz-style
-  noise; ``netem.physics``) gives Eb/N0, the modulation's BER, and the frame's PER.
+  noise; ``netem.physics``) gives Eb/N0, the modulation's BER, and the frame's PER; or,
+  with ``snr.per = "curve"``, the PER from the modem's measured (SNR -> FER) curve.
 
 Every draw is counter-based (``shoal.rng``): a pure function of (seed, stream, directed
 link, sequence number), so a fate does not depend on the order in which frames reach
@@ -47,11 +48,12 @@ class Link:
 
     __slots__ = ("bernoulli", "burst", "bit_errors", "bad", "at_ns")
 
-    def __init__(self, seed: int, src: str, dst: str) -> None:
-        # the stream names are part of the keys: renaming one changes every draw
-        self.bernoulli = stream_base(seed, name_key("bernoulli", src, dst))
-        self.burst = stream_base(seed, name_key("burst", src, dst))
-        self.bit_errors = stream_base(seed, name_key("bit_errors", src, dst))
+    def __init__(self, seed: int, src: str, dst: str, prefix: str = "") -> None:
+        # the stream names are part of the keys: renaming one changes every draw. ``prefix``
+        # names streams of their own (acks: "ack_"), so new draws leave the old ones alone
+        self.bernoulli = stream_base(seed, name_key(prefix + "bernoulli", src, dst))
+        self.burst = stream_base(seed, name_key(prefix + "burst", src, dst))
+        self.bit_errors = stream_base(seed, name_key(prefix + "bit_errors", src, dst))
         self.bad: bool | None = None     # None until the link's first frame
         self.at_ns = 0
 
@@ -114,6 +116,7 @@ class LinkBudget:
         self._ebn0_offset_db = 0.0 if modem.bitrate_bps is None else \
             10 * math.log10(modem.bandwidth_khz * 1e3 / modem.bitrate_bps)
         self._modulation = modem.modulation
+        self._curve = modem if snr.per == "curve" else None
 
     def level_db(self, range_m: float) -> float:
         """Received level SL - TL, dB re 1 uPa: ``physics.transmission_loss_db`` with the
@@ -122,6 +125,8 @@ class LinkBudget:
         return self.source_level_db - (self._k10 * math.log10(r) + self._alpha_db_per_m * r)
 
     def per(self, snr_db: float, n_bytes: int) -> float:
+        if self._curve is not None:          # the modem's measured error curve
+            return self._curve.curve_per(snr_db, n_bytes)
         return physics.per(physics.ber(snr_db + self._ebn0_offset_db, self._modulation), n_bytes)
 
     def bit_errors(self, link: Link, seq: int, snr_db: float, n_bytes: int) -> bool:

@@ -5,6 +5,11 @@ of one frame"; the MAC is ``[channel.mac]``).
   handed to the modem, unless the modem is still on air with the previous one: then it
   is refused (``modem_busy``) rather than queued, because a queued coordination frame
   only grows stale while a fresher one is on its way.
+- slotted ALOHA (Roberts 1975): as ALOHA, but a frame goes on air at the next slot
+  boundary (slots of ``shoal.modems.aloha_slot_s``: a coordination frame's airtime +
+  guard, from t = 0). Colliding frames then overlap whole, and the throughput of Poisson
+  traffic rises from G e^{-2G} to G e^{-G}. A frame still waiting for its slot when a
+  newer one comes is ``superseded``, as with TDMA.
 - TDMA: each station owns one slot of a cycle, in id order; the slot length comes from
   ``shoal.modems.tdma_slot_s`` (airtime + latency + longest propagation + guard, so a
   reception ends before the next sender's slot begins). A frame waits for its
@@ -17,7 +22,7 @@ of one frame"; the MAC is ``[channel.mac]``).
 from __future__ import annotations
 
 from shoal.clock import s_to_ns
-from shoal.modems import tdma_slot_s
+from shoal.modems import aloha_slot_s, tdma_slot_s
 from shoal.scenario import ChannelCfg
 
 SUPERSEDED = "superseded"
@@ -29,15 +34,20 @@ class Mac:
 
     def __init__(self, cfg: ChannelCfg, stations: list[str]) -> None:
         self._busy_until: dict[str, int] = {}
-        self._waiting: dict[str, tuple[int, list]] = {}     # src -> (slot start, its receptions)
+        self._waiting: dict[str, tuple[int, list, int]] = {}  # src -> (slot start, receptions, airtime)
         self._slot_order: list[str] = []
+        self.superseded_air_ns: dict[str, int] = {}          # per sender: time on air it never used
+        self.superseded_rx_ns: dict[str, int] = {}           # per receiver: receptions that never came
         self.configure(cfg)
         self.set_stations(stations)
 
     def configure(self, cfg: ChannelCfg) -> None:
         """New figures; modems on air and frames waiting keep their times."""
         self.tdma = cfg.mac.kind == "tdma"
-        self.slot_ns = s_to_ns(tdma_slot_s(cfg)) if self.tdma else 0
+        self.slotted = cfg.mac.kind == "slotted-aloha"
+        self.waits = self.tdma or self.slotted         # a frame may wait for its slot
+        self.slot_ns = s_to_ns(tdma_slot_s(cfg)) if self.tdma else \
+            s_to_ns(aloha_slot_s(cfg)) if self.slotted else 0
 
     def set_stations(self, stations: list[str]) -> None:
         self._slot_order = sorted(stations)
@@ -52,13 +62,17 @@ class Mac:
         its slot is superseded: its receptions' fate becomes ``superseded``."""
         waiting = self._waiting.get(src)
         if waiting is not None and waiting[0] > t_tx_ns:
-            t_start, receptions = self._waiting.pop(src)
+            t_start, receptions, air_ns = self._waiting.pop(src)
             for rec in receptions:
                 rec.fate = SUPERSEDED
+                self.superseded_rx_ns[rec.dst] = self.superseded_rx_ns.get(rec.dst, 0) + air_ns
+            self.superseded_air_ns[src] = self.superseded_air_ns.get(src, 0) + air_ns
             return t_start
         busy = self._busy_until.get(src, -1)
         if not self.tdma:
-            return None if busy > t_tx_ns else t_tx_ns
+            if busy > t_tx_ns:
+                return None
+            return -(-t_tx_ns // self.slot_ns) * self.slot_ns if self.slotted else t_tx_ns
         try:
             index = self._slot_order.index(src)
         except ValueError:          # a sender nobody had announced: it gets the next slot
@@ -74,8 +88,19 @@ class Mac:
         list that collects the receptions of a frame waiting for its slot (they are the
         ones a newer frame supersedes), or None when the frame goes on air at once."""
         self._busy_until[src] = t_start_ns + air_ns
-        if t_start_ns > t_tx_ns:       # only TDMA waits
+        if t_start_ns > t_tx_ns:       # only TDMA and slotted ALOHA wait
             receptions: list = []
-            self._waiting[src] = (t_start_ns, receptions)
+            self._waiting[src] = (t_start_ns, receptions, air_ns)
             return receptions
         return None
+
+    def busy_until(self, src: str) -> int:
+        return self._busy_until.get(src, -1)
+
+    def immediate(self, src: str, t_ns: int, air_ns: int) -> bool:
+        """An ack: on air at once, whatever the schedule (a modem answers as soon as it has
+        received), unless the modem is on air (False: ``modem_busy``)."""
+        if self._busy_until.get(src, -1) > t_ns:
+            return False
+        self._busy_until[src] = max(self._busy_until.get(src, -1), t_ns + air_ns)
+        return True

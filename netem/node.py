@@ -79,6 +79,7 @@ class NetemNode:
                       *serve_schemas(bus, keys)]      # the JSON Schema of every type on the wire
         self._joined_ns: dict[str, int] = {}             # agent -> netem's time when it (re)joined
         self._first_tick_ns: int | None = None
+        self._t_ns = 0                                # the latest tick (the energy figures' time)
         self.released: Counter = Counter()           # deliveries published, per receiver (this life)
         self._own_presence = presence is None
         self.presence = presence or Presence(bus, keys)
@@ -231,6 +232,7 @@ class NetemNode:
         every delivery made final by "all frames sent before ``t_ns`` + lead are in"."""
         if self._first_tick_ns is None:
             self._first_tick_ns = t_ns
+        self._t_ns = max(self._t_ns, t_ns)
         publish, events_key = self.bus.publish, self.keys.events
         self._membership(t_ns)
         changed = False
@@ -287,9 +289,17 @@ class NetemNode:
 
     def counters(self) -> dict[str, int]:
         st = self.channel.stats
+        link = {}
+        if st.transmissions or st.acks:       # the link layer (netem.link) ran
+            link = {"messages": st.messages, "transmissions": st.transmissions, "acks": st.acks,
+                    **{f"arq_{k}": v for k, v in sorted(st.arq.items())}}
         return {"frames": st.frames, "delivered": st.delivered, "in_flight": self.channel.pending,
                 "submitted_late": self.submitted_late, "released_late": self.released_late,
-                **{f"dropped_{k}": v for k, v in sorted(st.dropped.items())}}
+                **{f"dropped_{k}": v for k, v in sorted(st.dropped.items())}, **link}
+
+    def values(self) -> dict[str, float]:
+        """Joules per vehicle's modem up to the latest tick (``AcousticChannel.energy_j``)."""
+        return {f"energy_j.{vid}": j for vid, j in self.channel.energy_j(self._t_ns).items()}
 
     def rejected(self) -> dict[str, int]:
         return dict(self._rejected)

@@ -82,6 +82,7 @@ class AcommsRx(Message, tag="acomms_rx/1"):
     range_m: Finite | None           # slant range, when geometry is known
     frame: bytes
     snr_db: Finite | None = None     # when the SNR chain is modelled
+    owtt_range_m: Finite | None = None   # travel_s x the sound speed the vehicle assumes (ranging)
 
 
 Fate = Literal["delivered", "dropped"]
@@ -106,6 +107,23 @@ class ChannelEvent(Message, tag="channel_event/1"):
     snr_db: Finite | None = None
     t_start_ns: int | None = None    # when the modem started transmitting (after the MAC)
     airtime_s: Finite | None = None
+    owtt_range_m: Finite | None = None   # deliveries, with ranging: travel time x assumed c
+    ack: bool = False                # an ARQ acknowledgement (src the acker, dst the frame's sender)
+    attempt: NonNegInt | None = None     # ARQ: the transmission of the frame, from 0
+    fragment: NonNegInt | None = None    # fragmentation: which fragment, from 0 ...
+    fragments: NonNegInt | None = None   # ... of how many
+
+
+class ArqOutcome(Message, tag="arq_outcome/1"):
+    """The sender's outcome of one (frame or fragment, receiver) under stop-and-wait ARQ."""
+
+    t_ns: NonNegInt
+    src: VehicleId
+    dst: VehicleId
+    seq: NonNegInt
+    outcome: Literal["acked", "failed", "abandoned"]
+    attempts: NonNegInt              # transmissions made
+    fragment: NonNegInt | None = None
 
 
 class Membership(Message, tag="membership/1"):
@@ -252,13 +270,13 @@ class Stats(Message, tag="stats/1"):
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     Nav, AcommsTx, AcommsRx, ChannelEvent, Membership, Announce, Topology, ClockInfo, Stats,
-    ChannelSet, ChannelChange, Window, Done, Diverged, Progress,
+    ChannelSet, ChannelChange, Window, Done, Diverged, Progress, ArqOutcome,
 )
 AnyMessage = (
     Nav | AcommsTx | AcommsRx | ChannelEvent | Membership | Announce | Topology | ClockInfo | Stats
-    | ChannelSet | ChannelChange | Window | Done | Diverged | Progress
+    | ChannelSet | ChannelChange | Window | Done | Diverged | Progress | ArqOutcome
 )
-EventMessage = ChannelEvent | Membership | ChannelChange
+EventMessage = ChannelEvent | Membership | ChannelChange | ArqOutcome
 
 
 class DecodeError(ValueError):

@@ -20,6 +20,8 @@ from shoal.clock import s_to_ns
 from shoal.config import Cfg, ScenarioError, between, check_finite, translate
 
 Modulation = Literal["bpsk", "bfsk", "bpsk-rayleigh"]
+Watts = between(0.0, 1e5)
+CurvePoint = tuple[between(-300.0, 300.0), between(0.0, 1.0)]     # (SNR dB, frame error rate)
 
 
 class ModemCfg(Cfg):
@@ -37,6 +39,41 @@ class ModemCfg(Cfg):
     bandwidth_khz: between(1e-3, 1e4) = 5.0
     source_level_db: between(0.0, 300.0) = 185.0    # dB re 1 uPa at 1 m
     modulation: Modulation = "bpsk"
+    # Measured frame error rate vs in-band SNR: (SNR dB, FER) points, SNR increasing, used
+    # instead of the BER -> PER formula with ``channel.snr.per = "curve"``: linear in FER
+    # between points, clamped at the ends (as numpy.interp: the published tables' own use).
+    # The curve is per modem sub-frame of ``per_curve_bytes``: a packet of n bytes (header
+    # + payload) spans ceil(n / per_curve_bytes) sub-frames and is lost if any is.
+    per_curve: list[CurvePoint] | None = None
+    per_curve_bytes: Annotated[int, msgspec.Meta(ge=1, le=10**9)] | None = None
+    # Power drawn by the modem, W: transmitting, receiving, listening (idle), asleep.
+    # 0 means not modelled; ``sleep_w`` is carried for duty-cycling studies (the energy
+    # figure assumes a modem that listens whenever it does not transmit or receive).
+    tx_w: Watts = 0.0
+    rx_w: Watts = 0.0
+    idle_w: Watts = 0.0
+    sleep_w: Watts = 0.0
+
+    def frame_error_rate(self, snr_db: float) -> float:
+        """The ``per_curve`` at ``snr_db``: linear interpolation in FER vs dB, clamped."""
+        pts = self.per_curve
+        if snr_db <= pts[0][0]:
+            return pts[0][1]
+        for (x0, y0), (x1, y1) in zip(pts, pts[1:]):
+            if snr_db <= x1:
+                return y0 + (y1 - y0) * (snr_db - x0) / (x1 - x0)
+        return pts[-1][1]
+
+    def curve_per(self, snr_db: float, n_bytes: int) -> float:
+        """Packet error rate of ``n_bytes`` (header + payload) from the curve."""
+        fer = self.frame_error_rate(snr_db)
+        k = 1 if self.per_curve_bytes is None else max(1, -(-n_bytes // self.per_curve_bytes))
+        return fer if k == 1 else 1.0 - (1.0 - fer) ** k
+
+    def energy_j(self, tx_s: float, rx_s: float, elapsed_s: float) -> float:
+        """Joules over ``elapsed_s``: tx_w x time on air + rx_w x time receiving + idle_w
+        x the rest (never negative: overlapping receptions can add up to more than the time)."""
+        return self.tx_w * tx_s + self.rx_w * rx_s + self.idle_w * max(0.0, elapsed_s - tx_s - rx_s)
 
     def airtime_s(self, payload_bytes: int) -> float:
         """preamble + 8 (header + payload) / bit rate: the one airtime formula."""
@@ -57,17 +94,39 @@ def _preset(name: str, **values) -> ModemCfg:
     return ModemCfg(preset=name, **values)
 
 
+# The WHOI Micromodem's frame error rate vs SNR per PSK rate: the packet-performance
+# tables of WHOI's ros_acomms simulator (ros_acomms_modeling, sim_packet_performance_node),
+# which interpolates them with numpy.interp. One point per row: (SNR dB, FER). The curve
+# is per modem frame (rate 1: 64 B, rates 3 and 5: 256 B).
+MICROMODEM_PER = {
+    1: [(-7.95718822832424, 1.0), (-7.60350310430977, 0.936666666666667), (-7.23414218974915, 0.726666666666667),
+        (-6.84530249111293, 0.17), (-6.44364806498048, 0.02), (-6.01242663335914, 0.0)],
+    3: [(-2.9215, 1.0), (-2.2806, 0.91), (-1.5853, 0.57), (-0.8275, 0.115), (0.0044, 0.025)],
+    5: [(3.09699410930214, 1.0), (4.44256115246717, 0.135), (6.01504558096942, 0.0)],
+}
+# Micromodem power (WHOI Micromodem-2 figures as the issue gives them: 50 W transmitting,
+# 158 mW receiving or listening, 5.8 mW asleep)
+MICROMODEM_POWER = dict(tx_w=50.0, rx_w=0.158, idle_w=0.158, sleep_w=0.0058)
+
+
 PRESETS: dict[str, ModemCfg] = {m.preset: m for m in (
     # airtime 0: only latency and losses (the seed paper's abstraction)
     _preset("ideal"),
     # WHOI Micromodem FSK, rate 0: 80 bps, one 32-byte frame; 25 kHz band, 4 kHz wide
     _preset("micromodem-fsk", bitrate_bps=80.0, max_frame_bytes=32, preamble_s=0.5, header_bytes=2,
-            center_khz=25.0, bandwidth_khz=4.0, source_level_db=185.0, modulation="bfsk"),
-    # WHOI Micromodem PSK rate 1 (3 x 64 B frames) and rate 5 (8 x 256 B)
+            center_khz=25.0, bandwidth_khz=4.0, source_level_db=185.0, modulation="bfsk",
+            **MICROMODEM_POWER),
+    # WHOI Micromodem PSK rate 1 (3 x 64 B frames), rate 3 (2 x 256 B) and rate 5 (8 x 256 B),
+    # with their measured error curves (``channel.snr.per = "curve"``)
     _preset("micromodem-psk1", bitrate_bps=520.0, max_frame_bytes=192, preamble_s=0.5, header_bytes=4,
-            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk"),
+            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk",
+            per_curve=MICROMODEM_PER[1], per_curve_bytes=64, **MICROMODEM_POWER),
+    _preset("micromodem-psk3", bitrate_bps=1200.0, max_frame_bytes=512, preamble_s=0.5, header_bytes=4,
+            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk",
+            per_curve=MICROMODEM_PER[3], per_curve_bytes=256, **MICROMODEM_POWER),
     _preset("micromodem-psk5", bitrate_bps=5000.0, max_frame_bytes=2048, preamble_s=0.5, header_bytes=4,
-            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk"),
+            center_khz=25.0, bandwidth_khz=5.0, source_level_db=185.0, modulation="bpsk",
+            per_curve=MICROMODEM_PER[5], per_curve_bytes=256, **MICROMODEM_POWER),
     # Blueprint/Succorfish Nanomodem v3: 640 bps, 64 B, 24-32 kHz
     _preset("nanomodem-v3", bitrate_bps=640.0, max_frame_bytes=64, preamble_s=0.2, header_bytes=2,
             center_khz=28.0, bandwidth_khz=8.0, source_level_db=168.0, modulation="bfsk"),
@@ -120,12 +179,32 @@ def resolve(spec: Any, overrides: dict[str, Any] | None = None) -> dict[str, Any
     except msgspec.ValidationError as exc:
         raise translate(exc, rename=where) from None
     check_finite(modem, "channel.modem")
+    _check_curve(modem, where)
     return msgspec.to_builtins(modem)
+
+
+def _check_curve(modem: ModemCfg, where) -> None:
+    pts = modem.per_curve
+    if pts is None:
+        return
+    if not pts:
+        raise ScenarioError(where("per_curve"), "needs at least one (snr_db, per) point")
+    for i in range(1, len(pts)):
+        if pts[i][0] <= pts[i - 1][0]:
+            raise ScenarioError(where("per_curve"), f"point {i}: SNR must increase from point to point")
 
 
 DEFAULT_TDMA_RANGE_M = 1500.0
 COORD_FRAME_BYTES = 31          # shoal.frame.FRAME_BYTES
 SLOWEST_WATER_MPS = 1450.0      # when the sound speed varies, size slots for the slowest
+
+
+def aloha_slot_s(cfg, payload_bytes: int = COORD_FRAME_BYTES) -> float:
+    """The slotted-ALOHA slot of a ``ChannelCfg``: a coordination frame's airtime + guard
+    (or ``mac.slot_s`` when set)."""
+    if cfg.mac.slot_s is not None:
+        return cfg.mac.slot_s
+    return cfg.modem.airtime_s(payload_bytes) + cfg.mac.guard_s
 
 
 def tdma_slot_s(cfg, payload_bytes: int = COORD_FRAME_BYTES) -> float:

@@ -52,7 +52,7 @@ KEYS: tuple[KeyDoc, ...] = (
     KeyDoc("shoal/<fleet>/<vid>/diverged", "diverged", "Diverged", "agent <vid>",
            "once, when its state left what the model can mean; the agent then exits 1"),
     KeyDoc("shoal/<fleet>/netem/events", "events", "Event", "netem",
-           "every fate (ChannelEvent), membership change (Membership) and channel change "
+           "every fate (ChannelEvent), ARQ outcome (ArqOutcome), membership change (Membership) and channel change "
            "(ChannelChange), when it happens"),
     KeyDoc("shoal/<fleet>/netem/topology", "topology", "Topology", "netem",
            "when the hears-map changes, and every 10 s of simulation time"),
@@ -142,6 +142,8 @@ FIELDS: dict[type, dict[str, str]] = {
         "range_m": "slant range sender to receiver at transmit [m], when geometry is known",
         "frame": "the payload as sent",
         "snr_db": "signal-to-noise ratio at the receiver [dB], when the SNR chain is modelled",
+        "owtt_range_m": "with channel.ranging: the one-way travel-time range the receiver computes, "
+                        "travel_s x its assumed sound speed [m]",
     },
     m.ChannelEvent: {
         "t_ns": _T + " at which the fate became final (transmit time for drops decided at the "
@@ -156,6 +158,19 @@ FIELDS: dict[type, dict[str, str]] = {
         "snr_db": "SNR at the receiver [dB]",
         "t_start_ns": "when the modem started transmitting, after the MAC's wait [ns]",
         "airtime_s": "time on air [s]",
+        "owtt_range_m": "deliveries, with channel.ranging: travel time x the assumed sound speed [m]",
+        "ack": "true for an ARQ acknowledgement: src is the receiver that acks, dst the frame's sender",
+        "attempt": "with channel.arq: which transmission of the frame (0 the first)",
+        "fragment": "with channel.fragment: the fragment's index (from 0)",
+        "fragments": "with channel.fragment: how many fragments the payload was split into",
+    },
+    m.ArqOutcome: {
+        "t_ns": _T + " at which the sender's outcome was known",
+        "src": "the sender", "dst": "the receiver", "seq": "the sender's frame counter",
+        "outcome": "acked (an ack came back), failed (no ack after every retry), abandoned (a newer "
+                   "frame of the sender took the link layer first)",
+        "attempts": "transmissions of the frame made",
+        "fragment": "with fragmentation: the fragment",
     },
     m.Membership: {
         "t_ns": _T + " (netem's clock) of the change",

@@ -119,6 +119,9 @@ class SnrCfg(_Cfg):
     spreading_k: Annotated[float, msgspec.Meta(ge=1.0, le=2.0)] = 1.5
     shipping: Fraction = 0.5
     wind_mps: between(0, 100) = 0.0
+    # "formula": BER of the modulation at Eb/N0 -> PER; "curve": the modem's measured
+    # (SNR dB -> frame error rate) points, ``modem.per_curve``
+    per: Literal["formula", "curve"] = "formula"
 
 
 class SoundSpeedCfg(_Cfg):
@@ -130,13 +133,34 @@ class SoundSpeedCfg(_Cfg):
 
 
 class MacCfg(_Cfg):
-    """``aloha``: transmit when due. ``tdma``: each vehicle its own slot, in id order;
-    ``slot_s`` defaults to airtime + max propagation (``max_range_m``) + ``guard_s``."""
+    """``aloha``: transmit when due. ``slotted-aloha``: at the next slot boundary, ``slot_s``
+    defaulting to the airtime of a coordination frame + ``guard_s``. ``tdma``: each vehicle
+    its own slot, in id order; ``slot_s`` defaults to airtime + max propagation
+    (``max_range_m``) + ``guard_s``."""
 
-    kind: Literal["aloha", "tdma"] = "aloha"
+    kind: Literal["aloha", "slotted-aloha", "tdma"] = "aloha"
     slot_s: Seconds | None = None
     guard_s: NonNegSeconds = 0.1
     max_range_m: Distance | None = None
+
+
+class ArqCfg(_Cfg):
+    """Stop-and-wait ARQ (``netem.link``): every receiver acknowledges each frame it gets
+    with a short frame of its own through the same channel; the sender repeats a frame
+    not acknowledged by all within ``timeout_s``, up to ``retries`` times."""
+
+    retries: Annotated[int, msgspec.Meta(ge=0, le=100)] = 3
+    timeout_s: Seconds | None = None        # default: the round trip (netem.link.timeout_ns)
+    ack_bytes: Annotated[int, msgspec.Meta(ge=0, le=1000)] = 0   # payload of an ack (+ modem header)
+    ack_gap_s: NonNegSeconds | None = None  # between the acks of a broadcast's receivers
+                                            # (default: an ack's airtime + mac.guard_s)
+
+
+class RangingCfg(_Cfg):
+    """One-way travel-time ranging: the range a vehicle computes from a frame's travel
+    time with the sound speed it assumes (``owtt_range_m`` beside the true ``range_m``)."""
+
+    assumed_c_mps: Annotated[float, msgspec.Meta(ge=1300, le=1700)] = 1500.0
 
 
 class ChannelCfg(_Cfg):
@@ -154,6 +178,9 @@ class ChannelCfg(_Cfg):
     interference_range_m: Distance | None = None
     half_duplex: bool = False
     mac: MacCfg = MacCfg()
+    arq: ArqCfg | None = None        # stop-and-wait ARQ with acks (off: no acks, no retries)
+    fragment: bool = False           # split payloads longer than the modem's frame (off: too_long)
+    ranging: RangingCfg | None = None
 
 
 class PathFollowingCfg(_Cfg):
@@ -539,3 +566,9 @@ def _validate_channel(ch: ChannelCfg) -> None:
                                 "(pip install gsw), or use 'mackenzie'") from None
     if ch.collisions == "sinr" and ch.snr is None:
         raise ScenarioError("channel.collisions", "'sinr' needs the [channel.snr] chain")
+    if ch.mac.kind == "slotted-aloha" and modems.aloha_slot_s(ch) <= 0:
+        raise ScenarioError("channel.mac.slot_s", "slotted ALOHA needs a slot > 0: set slot_s, or a guard_s > 0")
+    if ch.snr is not None and ch.snr.per == "curve" and ch.modem.per_curve is None:
+        raise ScenarioError("channel.snr.per", f"'curve' needs a modem with a per_curve; "
+                            f"{ch.modem.preset!r} has none (set channel.modem_params.per_curve, or use "
+                            "a micromodem-psk preset)")

@@ -49,7 +49,7 @@ RATES = {r.number: r for r in (
 )}
 
 # shoal's modem presets that are a Micromodem rate (shoal.modems): the channel models that rate
-PRESET_RATE = {"micromodem-fsk": 0, "micromodem-psk1": 1, "micromodem-psk5": 5}
+PRESET_RATE = {"micromodem-fsk": 0, "micromodem-psk1": 1, "micromodem-psk3": 3, "micromodem-psk5": 5}
 
 
 @dataclass(frozen=True, slots=True)

@@ -330,8 +330,9 @@ def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
             "e_norm_max_after_m": _r(s.e_norm_m[late].max(), 6) if late.any() else None,
         }
 
-    # Channel.
-    events = [ev for _, ev in rec.of_type(m.ChannelEvent)]
+    # Channel: the fates of data frames (an ARQ ack's fate is counted apart, below).
+    all_events = [ev for _, ev in rec.of_type(m.ChannelEvent)]
+    events = [ev for ev in all_events if not ev.ack]
     delivered = [ev for ev in events if ev.fate == "delivered"]
     dropped: dict[str, int] = {}
     for ev in events:
@@ -367,6 +368,12 @@ def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
     ranged = [(ev.range_m, ev.fate == "delivered") for ev in events
               if ev.range_m is not None and ev.reason not in ("too_long", "modem_busy", "superseded")]
     channel["by_range"] = _by_range(ranged)
+    link_layer = _link_layer(rec, all_events)
+    if link_layer:
+        channel["link_layer"] = link_layer
+    energy = _energy(rec, scn)
+    if energy:
+        channel["energy_j"] = energy
     mac = scn.channel.mac
     channel["mac"] = {"kind": mac.kind, "modem": scn.channel.modem.preset}
     if mac.kind == "tdma":
@@ -436,6 +443,45 @@ def _live(rec: Recording) -> dict | None:
         out["windows"] = len(windows)
         out["window_max_s"] = _r(max(w.t1_ns - w.t0_ns for w in windows) * 1e-9, 3)
     return out
+
+
+def _link_layer(rec: Recording, events: list[m.ChannelEvent]) -> dict:
+    """ARQ and fragmentation (netem.link), when the run used them: acks, outcomes, messages."""
+    acks = [ev for ev in events if ev.ack]
+    outcomes = [o for _, o in rec.of_type(m.ArqOutcome)]
+    fragmented = [ev for ev in events if ev.fragments is not None and not ev.ack]
+    if not (acks or outcomes or fragmented):
+        return {}
+    out: dict = {}
+    if acks or outcomes:
+        by = {k: sum(1 for o in outcomes if o.outcome == k) for k in ("acked", "failed", "abandoned")}
+        acked = [o.attempts for o in outcomes if o.outcome == "acked"]
+        out["arq"] = {"acks": len(acks), "acks_delivered": sum(1 for ev in acks if ev.fate == "delivered"),
+                      "outcomes": by, "acked_ratio": _r(by["acked"] / len(outcomes)) if outcomes else None,
+                      "mean_attempts_acked": _r(float(np.mean(acked))) if acked else None,
+                      "repetitions": sum(1 for ev in events if not ev.ack and (ev.attempt or 0) > 0)}
+    rx = [r for _, r in rec.of_type(m.AcommsRx)]
+    if fragmented:
+        out["fragmentation"] = {"fragment_fates": len(fragmented), "messages_received": len(rx)}
+    return out
+
+
+def _energy(rec: Recording, scn) -> dict[str, float]:
+    """Joules per vehicle's modem: netem's last ``Stats`` (a live run) or the run's metadata
+    (``shoal sim``); empty when the modem has no power figures."""
+    md = scn.channel.modem
+    if not (md.tx_w or md.rx_w or md.idle_w):
+        return {}
+    last = None
+    for _, st in rec.of_type(m.Stats):
+        if st.role == "netem" and (last is None or st.final or not last.final):
+            last = st
+    if last is not None:
+        vals = {k.split(".", 1)[1]: v for k, v in last.values.items() if k.startswith("energy_j.")}
+    else:
+        vals = {k.split(".", 1)[1]: float(v) for k, v in rec.metadata.get("shoal.run", {}).items()
+                if k.startswith("energy_j.")}
+    return {k: _r(v, 3) for k, v in sorted(vals.items())}
 
 
 def _by_range(ranged: list[tuple[float, bool]], bins: int = 8) -> list[dict]:
@@ -543,6 +589,18 @@ def format_report(rep: dict) -> str:
     if mac.get("kind") == "tdma":
         lines.append(f"  mac tdma: slot {mac['slot_s']} s ({'computed' if mac['slot_computed'] else 'set'}), "
                      f"cycle {mac['cycle_s']} s, modem {mac['modem']}")
+    arq = ch.get("link_layer", {}).get("arq")
+    if arq:
+        o = arq["outcomes"]
+        lines.append(f"  arq: {o['acked']} acked (mean {arq['mean_attempts_acked']} transmissions), "
+                     f"{o['failed']} failed, {o['abandoned']} abandoned; {arq['repetitions']} repetitions, "
+                     f"{arq['acks']} acks ({arq['acks_delivered']} delivered)")
+    frag = ch.get("link_layer", {}).get("fragmentation")
+    if frag:
+        lines.append(f"  fragmentation: {frag['fragment_fates']} fragment fates, "
+                     f"{frag['messages_received']} messages received whole")
+    if ch.get("energy_j"):
+        lines.append("  energy [J]: " + ", ".join(f"{k} {v}" for k, v in ch["energy_j"].items()))
     links = ch.get("per_link", {})
     if links:
         lines.append("  per link          fates  delivered  ratio  dropped")

@@ -97,6 +97,8 @@ def run(args) -> int:
                            f"{res.frames_sent} frames sent"
                            + (f"; {res.in_flight} still in flight at the end)" if res.in_flight else ")")),
     ]
+    if res.energy_j:
+        rows.append(("modem energy [J]", ", ".join(f"{v} {j:.1f}" for v, j in res.energy_j.items())))
     if out:
         fox = f" + {res.foxglove_messages} on Foxglove's channels" if res.foxglove_messages else ""
         rows.append(("recording", f"{out}  ({res.messages} messages{fox}, "

@@ -72,6 +72,7 @@ DATASHEET = {
     "ideal": (None, None, None),
     "micromodem-fsk": (80.0, 32, (3.0, 30.0)),             # rate 0, one 32-byte frame, 3-30 kHz bands
     "micromodem-psk1": (None, 3 * 64, (3.0, 30.0)),        # rate 1: 3 x 64 B
+    "micromodem-psk3": (None, 2 * 256, (3.0, 30.0)),       # rate 3: 2 x 256 B
     "micromodem-psk5": (5000.0, 8 * 256, (3.0, 30.0)),     # rate 5: 8 x 256 B, ~5 kbps
     "nanomodem-v3": (640.0, 64, (24.0, 32.0)),             # 640 bps, 64 B, 24-32 kHz
     "popoto-80": (80.0, None, None),                       # Popoto 80 - 10240 bps
@@ -91,7 +92,7 @@ def test_preset_figures_and_airtime(name):
     8 (header + payload): written out here, not asked of ``ModemCfg.airtime_s``."""
     md = PRESETS[name]
     bitrate, max_frame, band = DATASHEET[name]
-    if name == "micromodem-psk1":          # no figure in the table: between FSK and PSK rate 5
+    if name in ("micromodem-psk1", "micromodem-psk3"):   # no figure in the table: between FSK and rate 5
         assert 80.0 < md.bitrate_bps < 5000.0
     else:
         assert md.bitrate_bps == bitrate
