@@ -70,7 +70,9 @@ class ChannelStats:
     messages: int = 0                  # AcommsRx handed to receivers (a fragmented message: once)
     arq: Counter = field(default_factory=Counter)    # ARQ outcomes: acked, failed, abandoned
     transmissions: int = 0             # link-layer transmissions: first, repetitions, fragments
-    acks: int = 0                      # acks put on air
+    acks: int = 0                      # acks put on air (their fates are counted apart:)
+    acks_delivered: int = 0
+    acks_dropped: Counter = field(default_factory=Counter)
     tx_ns: Counter = field(default_factory=Counter)  # per vehicle: time on air (energy)
     rx_ns: Counter = field(default_factory=Counter)  # per vehicle: time receiving signal (energy)
 
@@ -207,10 +209,11 @@ class AcousticChannel:
         # the link layer: this frame replaces the sender's message under way, if any
         events: list = self._abandon(src, t_tx_ns)
         arq = self.cfg.arq
-        session = Session(src, seq, t_tx_ns, frame, fragments_of(frame, self.modem.max_frame_bytes), positions,
-                          list(self._receivers.get(src, ())), arq)
+        pieces = fragments_of(frame, self.modem.max_frame_bytes)
+        receivers = list(self._receivers.get(src, ()))
+        session = Session(src, seq, t_tx_ns, frame, pieces, positions, receivers, arq)
         if arq is not None:
-            session.timeout_ns = [timeout_ns(self.cfg, arq, len(p), len(session.receivers)) for p in session.pieces]
+            session.timeout_ns = [timeout_ns(self.cfg, arq, len(p), len(session.receivers)) for p in pieces]
             session.gap_ns = s_to_ns(ack_gap_s(self.cfg, arq))
         self._sessions[src] = session
         events += self._send(session, t_tx_ns, t_start)
@@ -398,9 +401,9 @@ class AcousticChannel:
         stats = self.stats
 
         def dropped(reason: str, rng=None, snr=None, air=None) -> list:
-            stats.dropped[reason] += 1
-            return [Event(t_ns, acker, to, s.seq, t_ns, "dropped", reason, None, rng, snr, t_ns, air, None, True,
-                          tag.attempt, frag, k)]
+            stats.acks_dropped[reason] += 1
+            return [Event(t_ns, acker, to, s.seq, t_ns, "dropped", reason, None, rng, snr, t_ns, air, None,
+                          True, tag.attempt, frag, k)]
 
         if not self.mac.immediate(acker, t_ns, air_ns):
             return dropped("modem_busy")
@@ -423,8 +426,8 @@ class AcousticChannel:
         reason = self.losses.reason(link, draw, t_ns, snr, nbytes) if self.losses.active else None
         t_arr = t_ns + self.latency_ns + int(round((data.travel_s + air_s) * 1e9))
         rec = Reception(acker, to, s.seq, t_ns, t_ns, t_arr - air_ns, t_arr, rng, data.travel_s, power,
-                        10 ** (power / 10) if interference.sinr and power is not None else 0.0, snr, b"", nbytes,
-                        air_s, link, reason, draw, Tag(s, tag.fragment, tag.attempt, acker))
+                        10 ** (power / 10) if interference.sinr and power is not None else 0.0, snr, b"",
+                        nbytes, air_s, link, reason, draw, Tag(s, tag.fragment, tag.attempt, acker))
         events = dropped(reason, rng, snr, air_s) if reason is not None else []
         if interference.active:
             interference.arriving(rec)
@@ -443,11 +446,11 @@ class AcousticChannel:
         attempt = tag.attempt if s.arq is not None else None
         base = (rec.t_arrival_ns, rec.src, rec.dst, rec.seq, rec.t_tx_ns)
         if reason is not None:
-            self.stats.dropped[reason] += 1
+            (self.stats.acks_dropped if tag.acker is not None else self.stats.dropped)[reason] += 1
             return [(None, Event(*base, "dropped", reason, None, rec.range_m, rec.snr_db, rec.t_start_ns,
                                  rec.airtime_s, None, tag.acker is not None, attempt, frag, k))]
         if tag.acker is not None:            # an ack reached the sender
-            self.stats.delivered += 1
+            self.stats.acks_delivered += 1
             out: list = [(None, Event(*base, "delivered", None, rec.t_arrival_ns, rec.range_m, rec.snr_db,
                                       rec.t_start_ns, rec.airtime_s, None, True, attempt, frag, k))]
             if s.alive and s.fragment == tag.fragment and rec.src in s.pending:
@@ -470,14 +473,15 @@ class AcousticChannel:
                                  rec.airtime_s, None, False, attempt, frag, k))]
         got.add(tag.fragment)
         self.stats.delivered += 1
-        owtt = rec.travel_s * self._assumed_c if self._assumed_c is not None and rec.range_m is not None else None
+        c = self._assumed_c
+        owtt = rec.travel_s * c if c is not None and rec.range_m is not None else None
         rx = None
         if len(got) == s.k:
             self.stats.messages += 1
             rx = m.AcommsRx(rec.t_arrival_ns, rec.dst, rec.src, rec.seq, s.t_tx_ns, rec.travel_s, rec.range_m,
                             s.frame, rec.snr_db, owtt)
-        return [(rx, Event(*base, "delivered", None, rec.t_arrival_ns, rec.range_m, rec.snr_db, rec.t_start_ns,
-                           rec.airtime_s, owtt, False, attempt, frag, k))]
+        return [(rx, Event(*base, "delivered", None, rec.t_arrival_ns, rec.range_m, rec.snr_db,
+                           rec.t_start_ns, rec.airtime_s, owtt, False, attempt, frag, k))]
 
     # -- when a fate is final ------------------------------------------------------------
     @property
@@ -609,6 +613,11 @@ class AcousticChannel:
         return {vid: md.energy_j((st.tx_ns[vid] - mac.superseded_air_ns.get(vid, 0)) * 1e-9,
                                  (st.rx_ns[vid] - mac.superseded_rx_ns.get(vid, 0)) * 1e-9, t_ns * 1e-9)
                 for vid in ids}
+
+    @property
+    def link_layer(self) -> bool:
+        """ARQ or fragmentation on, or their work still under way."""
+        return self._link_layer or bool(self._actions)
 
     def next_due_ns(self) -> int | None:
         return self._queue[0][0] if self._queue else None

@@ -34,6 +34,7 @@ class Mac:
 
     def __init__(self, cfg: ChannelCfg, stations: list[str]) -> None:
         self._busy_until: dict[str, int] = {}
+        self._on_air: dict[str, tuple[int, int]] = {}       # src -> its latest transmission (start, end)
         self._waiting: dict[str, tuple[int, list, int]] = {}  # src -> (slot start, receptions, airtime)
         self._slot_order: list[str] = []
         self.superseded_air_ns: dict[str, int] = {}          # per sender: time on air it never used
@@ -88,6 +89,7 @@ class Mac:
         list that collects the receptions of a frame waiting for its slot (they are the
         ones a newer frame supersedes), or None when the frame goes on air at once."""
         self._busy_until[src] = t_start_ns + air_ns
+        self._on_air[src] = (t_start_ns, t_start_ns + air_ns)
         if t_start_ns > t_tx_ns:       # only TDMA and slotted ALOHA wait
             receptions: list = []
             self._waiting[src] = (t_start_ns, receptions, air_ns)
@@ -99,8 +101,12 @@ class Mac:
 
     def immediate(self, src: str, t_ns: int, air_ns: int) -> bool:
         """An ack: on air at once, whatever the schedule (a modem answers as soon as it has
-        received), unless the modem is on air (False: ``modem_busy``)."""
-        if self._busy_until.get(src, -1) > t_ns:
+        received), unless it would overlap the modem's own transmission, on air or waiting
+        for its slot (False: ``modem_busy``)."""
+        start, end = self._on_air.get(src, (-1, -1))
+        if start < t_ns + air_ns and t_ns < end:
             return False
-        self._busy_until[src] = max(self._busy_until.get(src, -1), t_ns + air_ns)
+        if end <= t_ns:
+            self._on_air[src] = (t_ns, t_ns + air_ns)
+            self._busy_until[src] = t_ns + air_ns
         return True

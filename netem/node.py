@@ -254,7 +254,9 @@ class NetemNode:
         pending = self.inbox.drain()
         if pending:
             pending.sort(key=lambda item: (item[1].t_ns, item[0]))
-            checked = self.channel.final_horizon_ns(0) is not None
+            # fates that depend on other frames, or the link layer's actions, which run in
+            # time order among the frames: a frame before a horizon already used came late
+            checked = self.channel.final_horizon_ns(0) is not None or self.channel.link_layer
             for vid, tx in pending:
                 if checked and tx.t_ns < self._horizon_used:
                     self.submitted_late += 1
@@ -262,7 +264,7 @@ class NetemNode:
                 for ev in self.channel.submit(vid, tx.seq, tx.t_ns, tx.frame, positions):
                     publish(events_key, m.encode(ev))
         released = self.channel.release(known)
-        if released:
+        if released or self.channel.link_layer:
             self._horizon_used = max(self._horizon_used, known)
             for rx, ev in released:
                 if rx is not None:
@@ -292,6 +294,8 @@ class NetemNode:
         link = {}
         if st.transmissions or st.acks:       # the link layer (netem.link) ran
             link = {"messages": st.messages, "transmissions": st.transmissions, "acks": st.acks,
+                    "acks_delivered": st.acks_delivered,
+                    **{f"acks_dropped_{k}": v for k, v in sorted(st.acks_dropped.items())},
                     **{f"arq_{k}": v for k, v in sorted(st.arq.items())}}
         return {"frames": st.frames, "delivered": st.delivered, "in_flight": self.channel.pending,
                 "submitted_late": self.submitted_late, "released_late": self.released_late,

@@ -59,9 +59,11 @@ class ModemCfg(Cfg):
         pts = self.per_curve
         if snr_db <= pts[0][0]:
             return pts[0][1]
-        for (x0, y0), (x1, y1) in zip(pts, pts[1:]):
-            if snr_db <= x1:
+        for (x0, y0), (x1, y1) in zip(pts, pts[1:], strict=False):
+            if snr_db < x1:
                 return y0 + (y1 - y0) * (snr_db - x0) / (x1 - x0)
+            if snr_db == x1:
+                return y1
         return pts[-1][1]
 
     def curve_per(self, snr_db: float, n_bytes: int) -> float:
@@ -99,7 +101,8 @@ def _preset(name: str, **values) -> ModemCfg:
 # which interpolates them with numpy.interp. One point per row: (SNR dB, FER). The curve
 # is per modem frame (rate 1: 64 B, rates 3 and 5: 256 B).
 MICROMODEM_PER = {
-    1: [(-7.95718822832424, 1.0), (-7.60350310430977, 0.936666666666667), (-7.23414218974915, 0.726666666666667),
+    1: [(-7.95718822832424, 1.0), (-7.60350310430977, 0.936666666666667),
+        (-7.23414218974915, 0.726666666666667),
         (-6.84530249111293, 0.17), (-6.44364806498048, 0.02), (-6.01242663335914, 0.0)],
     3: [(-2.9215, 1.0), (-2.2806, 0.91), (-1.5853, 0.57), (-0.8275, 0.115), (0.0044, 0.025)],
     5: [(3.09699410930214, 1.0), (4.44256115246717, 0.135), (6.01504558096942, 0.0)],
@@ -167,7 +170,7 @@ def resolve(spec: Any, overrides: dict[str, Any] | None = None) -> dict[str, Any
     fields = set(ModemCfg.__struct_fields__)
 
     def where(path: str) -> str:       # the key the user wrote: a parameter, or the modem table
-        section = "modem_params" if path.split(".")[0] in overrides else "modem"
+        section = "modem_params" if path.split(".")[0].split("[")[0] in overrides else "modem"
         return f"channel.{section}.{path}"
 
     for key in overrides:

@@ -52,8 +52,8 @@ KEYS: tuple[KeyDoc, ...] = (
     KeyDoc("shoal/<fleet>/<vid>/diverged", "diverged", "Diverged", "agent <vid>",
            "once, when its state left what the model can mean; the agent then exits 1"),
     KeyDoc("shoal/<fleet>/netem/events", "events", "Event", "netem",
-           "every fate (ChannelEvent), ARQ outcome (ArqOutcome), membership change (Membership) and channel change "
-           "(ChannelChange), when it happens"),
+           "every fate (ChannelEvent), ARQ outcome (ArqOutcome), membership change (Membership) and "
+           "channel change (ChannelChange), when it happens"),
     KeyDoc("shoal/<fleet>/netem/topology", "topology", "Topology", "netem",
            "when the hears-map changes, and every 10 s of simulation time"),
     KeyDoc("shoal/<fleet>/netem/control", "control", "ChannelSet", "shoal channel set (anyone allowed)",

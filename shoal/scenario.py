@@ -567,7 +567,8 @@ def _validate_channel(ch: ChannelCfg) -> None:
     if ch.collisions == "sinr" and ch.snr is None:
         raise ScenarioError("channel.collisions", "'sinr' needs the [channel.snr] chain")
     if ch.mac.kind == "slotted-aloha" and modems.aloha_slot_s(ch) <= 0:
-        raise ScenarioError("channel.mac.slot_s", "slotted ALOHA needs a slot > 0: set slot_s, or a guard_s > 0")
+        raise ScenarioError("channel.mac.slot_s", "slotted ALOHA needs a slot > 0: set slot_s, "
+                            "or a guard_s > 0")
     if ch.snr is not None and ch.snr.per == "curve" and ch.modem.per_curve is None:
         raise ScenarioError("channel.snr.per", f"'curve' needs a modem with a per_curve; "
                             f"{ch.modem.preset!r} has none (set channel.modem_params.per_curve, or use "

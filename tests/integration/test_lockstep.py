@@ -143,3 +143,23 @@ def test_bad_clock_values_exit_2_with_one_line():
                               timeout=30, cwd=ROOT, check=False)
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode == 2 and len(lines) == 1 and needle in lines[0], (argv, proc.stderr)
+
+
+def test_lockstep_runs_the_link_layer_as_shoal_sim(tmp_path):
+    """ARQ (acks, repetitions, outcomes) and energy through live processes: the same as in process.
+    (TDMA with a guard that leaves room for the acks, broadcasts two cycles apart.)"""
+    sets = ("clock.duration_s=300", "channel.arq.retries=2", "channel.mac.guard_s=2.0",
+            "coordination.broadcast_period_s=38.0")
+    out, _ = up_max(tmp_path, ACOUSTIC, *sets)
+    live, ref = read_recording(out), sim(tmp_path, ACOUSTIC, *sets)
+    every = lambda rec: sorted((e.src, e.dst, e.seq, e.fate, e.reason or "", e.t_ns, e.ack, e.attempt or 0)  # noqa: E731
+                               for _, e in rec.of_type(m.ChannelEvent))
+    outcomes = lambda rec: sorted((o.src, o.dst, o.seq, o.outcome, o.attempts)  # noqa: E731
+                                  for _, o in rec.of_type(m.ArqOutcome))
+    assert every(live) == every(ref)
+    assert any(e[6] for e in every(ref)) and any(e[7] for e in every(ref))    # acks and repetitions
+    assert outcomes(live) == outcomes(ref) and {o[3] for o in outcomes(ref)} >= {"acked"}
+    assert nav_samples(live) == nav_samples(ref)
+    final = next(s for _, s in live.of_type(m.Stats) if s.final and s.id == "netem")
+    energy = {k: float(v) for k, v in ref.metadata["shoal.run"].items() if k.startswith("energy_j.")}
+    assert energy and all(final.values[k] == pytest.approx(v, rel=1e-6) for k, v in energy.items())
