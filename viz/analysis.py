@@ -593,7 +593,7 @@ def format_report(rep: dict) -> str:
     if arq:
         o = arq["outcomes"]
         lines.append(f"  arq: {o['acked']} acked (mean {arq['mean_attempts_acked']} transmissions), "
-                     f"{o['failed']} failed, {o['abandoned']} abandoned; {arq['repetitions']} repetitions, "
+                     f"{o['failed']} failed, {o['abandoned']} abandoned; {arq['repetitions']} fates of repetitions, "
                      f"{arq['acks']} acks ({arq['acks_delivered']} delivered)")
     frag = ch.get("link_layer", {}).get("fragmentation")
     if frag:
