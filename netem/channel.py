@@ -191,9 +191,10 @@ class AcousticChannel:
 
         Returns the drops decided now (their fate is final at transmit).
         """
-        if self._actions and self._actions[0][0] < t_tx_ns:
+        if self._actions or (self._link_layer and self._queue):
             # the link layer's actions before this frame go first (every frame before it is
-            # in); what they give leaves with the next ``due``
+            # in), and the arrivals that make them (an ack answers a frame's arrival); what
+            # they give leaves with the next ``due``
             horizon = self.final_horizon_ns(t_tx_ns)
             self._early += self.due(END_NS if horizon is None else horizon, t_tx_ns, early=True)
         self.stats.frames += 1

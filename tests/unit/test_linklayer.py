@@ -342,3 +342,61 @@ def test_bad_values_name_their_key(raw, key):
     with pytest.raises(sc.ScenarioError) as exc:
         sc.msgspec_convert_channel(raw)
     assert str(exc.value).startswith(key), str(exc.value)
+
+
+# -- the same fates whenever the channel is asked -------------------------------------------
+
+LINK_CFG = {"modem": "micromodem-fsk", "latency_s": 0.3, "bernoulli": {"p": 0.25}, "collisions": "drop",
+            "half_duplex": True, "fragment": True, "arq": {"retries": 2},
+            "burst": {"p_gb_per_s": 0.05, "p_bg_per_s": 0.3, "loss_bad": 0.8}}
+LINK_HEARS = {"a": ["b", "c"], "b": ["a", "c"], "c": ["a", "b"]}
+
+
+def _traffic(seed: int):
+    rnd = random.Random(seed)
+    t, out = 0, []
+    for seq in range(150):
+        t += int(rnd.uniform(0.0, 30.0) * S)
+        src = rnd.choice("abc")
+        out.append((t, src, seq, bytes(rnd.randrange(1, 80))))
+    return out
+
+
+def _positions():
+    return {"a": (0.0, 0.0, 5.0), "b": (800.0, 0.0, 10.0), "c": (0.0, 1200.0, 20.0)}
+
+
+def _record(items, acc):
+    for rx, ev in items:
+        if isinstance(ev, m.ChannelEvent):
+            acc.append(("ev", ev.src, ev.dst, ev.seq, ev.fate, ev.reason, ev.t_ns, ev.ack, ev.attempt, ev.fragment))
+        elif isinstance(ev, m.ArqOutcome):
+            acc.append(("arq", ev.src, ev.dst, ev.seq, ev.outcome, ev.attempts, ev.t_ns, ev.fragment))
+        if rx is not None:
+            acc.append(("rx", rx.vehicle_id, rx.src, rx.seq, rx.t_ns, rx.frame))
+
+
+@pytest.mark.parametrize("mac", ["aloha", "slotted-aloha", "tdma"])
+def test_link_layer_fates_do_not_depend_on_when_the_channel_is_asked(mac):
+    """All at the end, after every frame, or as a live netem does (ticking at ``next_final_ns``):
+    the same fates, outcomes and deliveries, and every delivery handed out before its arrival."""
+    cfg = {**LINK_CFG, "mac": {"kind": mac, "guard_s": 2.0}}
+    traffic, pos = _traffic(5), _positions()
+    runs = []
+    for how in ("end", "each", "live"):
+        ch, acc = channel(cfg, LINK_HEARS, seed=9), []
+        for t, src, seq, payload in traffic:
+            if how == "live":                    # tick wherever the channel says until this frame
+                while (nxt := ch.next_final_ns()) is not None and nxt <= t:
+                    got = ch.release(nxt)
+                    assert all(rx.t_ns >= nxt for rx, _ in got if rx is not None)
+                    _record(got, acc)
+            _record([(None, e) for e in ch.submit(src, seq, t, payload, pos)], acc)
+            if how == "each":
+                _record(ch.release(t), acc)
+        _record(ch.due(END), acc)
+        runs.append(sorted(acc, key=repr))
+    assert runs[0] == runs[1] == runs[2]
+    kinds = {(x[0], x[4]) for x in runs[0] if x[0] != "rx"}
+    assert {("ev", "delivered"), ("ev", "dropped"), ("arq", "acked")} <= kinds
+    assert any(x[0] == "ev" and x[7] for x in runs[0]) and any(x[0] == "ev" and x[9] for x in runs[0])
