@@ -593,8 +593,9 @@ def format_report(rep: dict) -> str:
     if arq:
         o = arq["outcomes"]
         lines.append(f"  arq: {o['acked']} acked (mean {arq['mean_attempts_acked']} transmissions), "
-                     f"{o['failed']} failed, {o['abandoned']} abandoned; {arq['repetitions']} fates of repetitions, "
-                     f"{arq['acks']} acks ({arq['acks_delivered']} delivered)")
+                     f"{o['failed']} failed, {o['abandoned']} abandoned; "
+                     f"{arq['repetitions']} fates of repetitions, {arq['acks']} acks "
+                     f"({arq['acks_delivered']} delivered)")
     frag = ch.get("link_layer", {}).get("fragmentation")
     if frag:
         lines.append(f"  fragmentation: {frag['fragment_fates']} fragment fates, "

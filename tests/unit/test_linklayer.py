@@ -369,7 +369,8 @@ def _positions():
 def _record(items, acc):
     for rx, ev in items:
         if isinstance(ev, m.ChannelEvent):
-            acc.append(("ev", ev.src, ev.dst, ev.seq, ev.fate, ev.reason, ev.t_ns, ev.ack, ev.attempt, ev.fragment))
+            acc.append(("ev", ev.src, ev.dst, ev.seq, ev.fate, ev.reason, ev.t_ns, ev.ack, ev.attempt,
+                        ev.fragment))
         elif isinstance(ev, m.ArqOutcome):
             acc.append(("arq", ev.src, ev.dst, ev.seq, ev.outcome, ev.attempts, ev.t_ns, ev.fragment))
         if rx is not None:
