@@ -302,7 +302,11 @@ class NetemNode:
                 **{f"dropped_{k}": v for k, v in sorted(st.dropped.items())}, **link}
 
     def values(self) -> dict[str, float]:
-        """Joules per vehicle's modem up to the latest tick (``AcousticChannel.energy_j``)."""
+        """Joules per vehicle's modem up to the latest tick (``AcousticChannel.energy_j``), when
+        the modem has power figures."""
+        md = self.channel.modem
+        if not (md.tx_w or md.rx_w or md.idle_w):
+            return {}
         return {f"energy_j.{vid}": j for vid, j in self.channel.energy_j(self._t_ns).items()}
 
     def rejected(self) -> dict[str, int]:

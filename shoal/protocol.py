@@ -203,7 +203,8 @@ FIELDS: dict[type, dict[str, str]] = {
         "counters": "cumulative counters: steps, pacing_late_steps, steps_held, frames_used_late, "
                     "frames_sent, released_late, submitted_late, ...",
         "rejected": "malformed input by kind, cumulative",
-        "values": "agents: gamma and gamma_dot, and gamma@<t> marks at fixed simulation times",
+        "values": "agents: gamma and gamma_dot, and gamma@<t> marks at fixed simulation times; netem: "
+                  "energy_j.<vid>, the joules each modem drew since t = 0 (when the modem has power figures)",
         "max_lag_ms": "worst lateness of a step against its wall deadline [ms]",
         "lateness_ns": "agents: per frame used since the last report, the step time that used it "
                        "minus its arrival time [ns]",
