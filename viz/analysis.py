@@ -32,7 +32,7 @@ import numpy as np
 
 from shoal import messages as m
 from shoal import scenario as sc
-from shoal.modems import tdma_slot_s
+from shoal.modems import aloha_slot_s, tdma_slot_s
 from shoal.paths import Path, build_path
 from viz.mcap_io import Recording
 
@@ -380,6 +380,8 @@ def analyze(rec: Recording, after_s: float = 300.0) -> Analysis:
         slot = tdma_slot_s(scn.channel)
         channel["mac"] |= {"slot_s": _r(slot), "cycle_s": _r(slot * len(scn.vehicle)),
                            "slot_computed": mac.slot_s is None}
+    elif mac.kind == "slotted-aloha":
+        channel["mac"] |= {"slot_s": _r(aloha_slot_s(scn.channel)), "slot_computed": mac.slot_s is None}
 
     report = {
         "run": {
@@ -589,6 +591,9 @@ def format_report(rep: dict) -> str:
     if mac.get("kind") == "tdma":
         lines.append(f"  mac tdma: slot {mac['slot_s']} s ({'computed' if mac['slot_computed'] else 'set'}), "
                      f"cycle {mac['cycle_s']} s, modem {mac['modem']}")
+    elif mac.get("kind") == "slotted-aloha":
+        lines.append(f"  mac slotted-aloha: slot {mac['slot_s']} s "
+                     f"({'computed' if mac['slot_computed'] else 'set'}), modem {mac['modem']}")
     arq = ch.get("link_layer", {}).get("arq")
     if arq:
         o = arq["outcomes"]
