@@ -82,7 +82,8 @@ def run(args) -> int:
             log(f"netem: TDMA slot {channel.slot_ns * 1e-9:.3f} s{how}, "
                 f"cycle {channel.cycle_ns * 1e-9:.3f} s")
         elif channel.cfg.mac.kind == "slotted-aloha":
-            how = " (computed: a coordination frame's airtime + guard)" if channel.cfg.mac.slot_s is None else ""
+            how = " (computed: a coordination frame's airtime + guard)" \
+                if channel.cfg.mac.slot_s is None else ""
             log(f"netem: slotted ALOHA, slot {channel.slot_ns * 1e-9:.3f} s{how}")
         try:
             out = run_live(comp, bus, scn, stop, log, rtf=args.rtf, end_ns=end_ns,
