@@ -21,7 +21,8 @@ waiting for its slot when a newer one comes is ``superseded`` (``netem.mac``; re
 at its would-be arrival; it never radiates, so even its receptions lost at transmit
 interfere with nothing). Fates decided at arrival, once every frame that could
 overlap it has been submitted: ``half_duplex``, ``collision``, ``bit_errors`` with the
-SINR (``netem.interference``).
+SINR (``netem.interference``), and with ARQ ``duplicate`` (a copy the receiver already has).
+The MAC may also be ``slotted-aloha`` (the next slot boundary, ``netem.mac``).
 
 The link layer (``netem.link``: ARQ with acks, fragmentation) hands the modem frames of
 its own, acks and repetitions and fragments, at times that follow from earlier fates; they

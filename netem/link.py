@@ -23,7 +23,9 @@ README's "Link layer").
   broadcast, heard by everyone again) while some receiver has not acked within the
   timeout, up to ``retries`` times; a receiver that already has the frame drops the copy
   as ``duplicate`` and acks again. Each (frame, receiver) then gets one ``ArqOutcome``:
-  ``acked`` after k transmissions, ``failed``, or ``abandoned`` (below). With Bernoulli
+  ``acked`` after k transmissions, ``failed``, or ``abandoned`` (below). After a failed
+  fragment the sender goes on with the next one (the other receivers may still complete
+  the message; the one that missed it cannot). With Bernoulli
   loss p on every frame a receiver gets the frame with probability 1 - p^(N+1) after N
   retries (it misses it only if every transmission is lost), whatever happens to the acks.
 - One message at a time per sender: a new frame handed to the modem while an older one is
