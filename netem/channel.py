@@ -252,7 +252,7 @@ class AcousticChannel:
         check, sinr = interference.active, interference.sinr
         nbytes = md.header_bytes + n
         sqrt = math.sqrt
-        stats_dropped, queue, push, order = stats.dropped, self._queue, heapq.heappush, self._order
+        stats_dropped, queue, push, order = self.stats.dropped, self._queue, heapq.heappush, self._order
         t_air_start = t_start + self.latency_ns
         events: list[m.ChannelEvent] = []
         for dst, link in fanout:
