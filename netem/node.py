@@ -79,6 +79,7 @@ class NetemNode:
                       *serve_schemas(bus, keys)]      # the JSON Schema of every type on the wire
         self._joined_ns: dict[str, int] = {}             # agent -> netem's time when it (re)joined
         self._first_tick_ns: int | None = None
+        self._t_ns = 0                                # the latest tick (the energy figures' time)
         self.released: Counter = Counter()           # deliveries published, per receiver (this life)
         self._own_presence = presence is None
         self.presence = presence or Presence(bus, keys)
@@ -231,6 +232,7 @@ class NetemNode:
         every delivery made final by "all frames sent before ``t_ns`` + lead are in"."""
         if self._first_tick_ns is None:
             self._first_tick_ns = t_ns
+        self._t_ns = max(self._t_ns, t_ns)
         publish, events_key = self.bus.publish, self.keys.events
         self._membership(t_ns)
         changed = False
@@ -252,7 +254,9 @@ class NetemNode:
         pending = self.inbox.drain()
         if pending:
             pending.sort(key=lambda item: (item[1].t_ns, item[0]))
-            checked = self.channel.final_horizon_ns(0) is not None
+            # fates that depend on other frames, or the link layer's actions, which run in
+            # time order among the frames: a frame before a horizon already used came late
+            checked = self.channel.final_horizon_ns(0) is not None or self.channel.link_layer
             for vid, tx in pending:
                 if checked and tx.t_ns < self._horizon_used:
                     self.submitted_late += 1
@@ -260,7 +264,7 @@ class NetemNode:
                 for ev in self.channel.submit(vid, tx.seq, tx.t_ns, tx.frame, positions):
                     publish(events_key, m.encode(ev))
         released = self.channel.release(known)
-        if released:
+        if released or self.channel.link_layer:
             self._horizon_used = max(self._horizon_used, known)
             for rx, ev in released:
                 if rx is not None:
@@ -287,9 +291,23 @@ class NetemNode:
 
     def counters(self) -> dict[str, int]:
         st = self.channel.stats
+        link = {}
+        if st.transmissions or st.acks:       # the link layer (netem.link) ran
+            link = {"messages": st.messages, "transmissions": st.transmissions, "acks": st.acks,
+                    "acks_delivered": st.acks_delivered,
+                    **{f"acks_dropped_{k}": v for k, v in sorted(st.acks_dropped.items())},
+                    **{f"arq_{k}": v for k, v in sorted(st.arq.items())}}
         return {"frames": st.frames, "delivered": st.delivered, "in_flight": self.channel.pending,
                 "submitted_late": self.submitted_late, "released_late": self.released_late,
-                **{f"dropped_{k}": v for k, v in sorted(st.dropped.items())}}
+                **{f"dropped_{k}": v for k, v in sorted(st.dropped.items())}, **link}
+
+    def values(self) -> dict[str, float]:
+        """Joules per vehicle's modem up to the latest tick (``AcousticChannel.energy_j``), when
+        the modem has power figures."""
+        md = self.channel.modem
+        if not (md.tx_w or md.rx_w or md.idle_w):
+            return {}
+        return {f"energy_j.{vid}": j for vid, j in self.channel.energy_j(self._t_ns).items()}
 
     def rejected(self) -> dict[str, int]:
         return dict(self._rejected)
