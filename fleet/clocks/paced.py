@@ -24,8 +24,12 @@ late). When netem has said nothing for ``PROGRESS_FRESH_S`` (it repeats itself e
 runs free, as a paced fleet should.
 
 Sleeps are bounded (0.25 s) and cut short by the bus waking on any delivery. The run
-ends when every stepped role is done, when the clock passes ``end_ns`` for the owner,
-or ``end_grace_s`` of wall time after it for an observer told to exit at the end.
+ends when every stepped role is done. The owner (told an ``end_ns``) and an observer told
+to exit at the end finish once the clock is past the end *and* no vehicle is still
+running: a vehicle behind the clock (a loaded machine) or told to run longer still has
+frames to send and nav to record. The observer then waits ``end_grace_s`` more (netem's
+drain and final stats). A vehicle still running ``END_WAIT_S`` of wall time after the end
+is left, and the log says so.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ from shoal import messages as m
 from shoal.bus import TrackedBus
 from shoal.keys import Keys
 from shoal.pacing import PacedClock
+from shoal.presence import Presence
 
 MAX_SLEEP_S = 0.25
 LAG_MARGIN_NS = 200_000_000     # two nav periods: a frame's tx reaches netem before the nav that
@@ -47,6 +52,7 @@ PROGRESS_REPEAT_S = 0.2         # and at least this often (unchanged: the slowes
 PROGRESS_FRESH_S = 2.0         # silent this long: netem is gone, run free
 CATCH_UP_BATCH = 200       # steps run back to back before the loop looks at input again
 DRAIN_S = 1.0              # the owner takes late frames this long after the end
+END_WAIT_S = 30.0          # past the end, wait at most this long for vehicles still running
 
 
 def lag_lead_ns(channel) -> int:
@@ -76,6 +82,15 @@ class PacedDriver:
         self.max_lag_s = {r.id: 0.0 for r in self.stepped}
         self.reporter = Reporter(self.roles, bus, keys, log)
         set_marks(self.roles, int(max(1.0, clock.rtf) * 1e9))     # one wall second of sim time
+        # who is still running at the end (the medium's own presence, or one of ours)
+        self._presence: Presence | None = None
+        self._own_presence = False
+        if end_ns is not None and (owner or exit_at_end) and not self.stepped:
+            self._presence = self.medium.presence if self.medium is not None else None
+            if self._presence is None:
+                self._presence, self._own_presence = Presence(bus, keys), True
+        self._free_at_ns: int | None = None       # wall time the last vehicle was gone, past the end
+        self._said_waiting: set[str] = set()
 
     def _extra(self, role):
         if not role.stepped:
@@ -131,13 +146,27 @@ class PacedDriver:
     def _over(self, now_ns: int) -> bool:
         if self.stepped and all(r.due_ns() is None for r in self.stepped):
             return True
-        if self.end_ns is None:
+        if self.end_ns is None or self._presence is None:
             return False
-        if self.owner:
-            return now_ns >= self.end_ns
-        if self.exit_at_end:
-            return time.time_ns() >= self.clock.wall_ns_at(self.end_ns) + int(self.end_grace_s * 1e9)
-        return False
+        wall, end_wall = time.time_ns(), self.clock.wall_ns_at(self.end_ns)
+        if not (now_ns >= self.end_ns if self.owner else wall >= end_wall):
+            return False
+        running = self._presence.ids("agent")
+        if running:
+            self._free_at_ns = None
+            who = ", ".join(r.id for r in self.roles if not r.stepped)
+            if wall - end_wall > END_WAIT_S * 1e9:
+                self.log(f"{who}: {', '.join(sorted(running))} still running {END_WAIT_S:g} s of wall time "
+                         "after the end: ending without what they send from now on")
+                return True
+            if running - self._said_waiting:
+                self._said_waiting |= running
+                self.log(f"{who}: past the end, waiting for {', '.join(sorted(running))} to finish "
+                         f"(at most {END_WAIT_S:g} s)")
+            return False
+        if self._free_at_ns is None:
+            self._free_at_ns = wall
+        return self.owner or wall >= self._free_at_ns + int(self.end_grace_s * 1e9)
 
     def _drain(self, stop: threading.Event, now: int) -> None:
         """The owner, at the end: take the frames still on their way (the last steps' frames
@@ -215,5 +244,7 @@ class PacedDriver:
             served.undeclare()
             if self._progress_sub is not None:
                 self._progress_sub.undeclare()
+            if self._own_presence:
+                self._presence.close()
         out.steps = {r.id: r.vehicle.counters.steps for r in self.stepped}
         return out

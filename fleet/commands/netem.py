@@ -51,8 +51,9 @@ def register(sub) -> None:
                    help="do not start without this process: after --ready-timeout-s, exit 1 and say so "
                    "(a run meant to be recorded must not run unrecorded)")
     n.add_argument("--exit-at-end", action="store_true",
-                   help="paced: exit once the clock reaches clock.duration_s (default: run until stopped, "
-                   "for vehicles added later). A lockstep run always ends there.")
+                   help="paced: exit once the clock is past clock.duration_s and no vehicle is still running "
+                   "(one behind the clock or told to run longer: at most 30 s of wall time more); default: "
+                   "run until stopped, for vehicles added later. A lockstep run always ends at the end.")
     n.add_argument("--lease-s", type=float_arg(strictly_positive=True, most=3600), default=5.0, metavar="S",
                    help="lockstep: a live process that has not finished a window after S seconds of wall "
                    "time is dropped from it (a dead one goes within the 1 s liveliness lease; default 5)")

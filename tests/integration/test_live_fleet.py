@@ -186,6 +186,31 @@ def test_netem_and_recorder_exit_by_themselves_at_the_end(live, tmp_path):
         assert sum(1 for _, n in rec.of_type(m.Nav) if n.vehicle_id == v) == 600
 
 
+def test_at_the_end_netem_and_recorder_wait_for_vehicles_still_running(live, tmp_path):
+    """Vehicles still stepping when the clock passes the end (behind on a loaded machine, or,
+    here, told to run 10 s longer): netem keeps the channel and the recorder the file open until
+    they are done. Before, both left at the end (the recorder 2 s of wall time later), and the
+    last seconds of nav were lost (seen under load: 374 of 1800 nav samples recorded)."""
+    out = tmp_path / "long.mcap"
+    f = live(rtf=5.0, sets=["clock.duration_s=20"])
+    f.start_netem("--wait-for", "recorder", "--exit-at-end")
+    f.spawn("record", ["record", "-s", str(PAPER), "-o", str(out), "-e", f.endpoint, *f.sets,
+                       "--exit-at-end"])
+    for v in IDS:
+        f.start_agent(v, "--duration-s", "30")
+    for name in ("netem", "record", *IDS):
+        assert f.procs[name].wait(timeout=60) == 0, f.log(name)
+    assert "past the end, waiting for auv1, auv2, auv3 to finish" in f.log("record")
+    assert "past the end, waiting for" in f.log("netem")
+    rec = read_recording(out)
+    assert not rec.truncated
+    for v in IDS:                                   # t = 0 ... 29.9 s: every nav sample
+        assert sum(1 for _, n in rec.of_type(m.Nav) if n.vehicle_id == v) == 300
+    assert {"netem", *IDS} <= {st.id for _, st in rec.of_type(m.Stats) if st.final}
+    late = [ev for _, ev in rec.of_type(m.ChannelEvent) if ev.t_tx_ns >= 20e9]
+    assert late and any(ev.fate == "delivered" for ev in late)      # netem still carried frames
+
+
 def test_paced_faster_than_the_machine_still_uses_every_frame_on_time(tmp_path):
     """At rtf 400 this 2-core machine cannot keep the wall clock (nearly every step starts
     late); the bounded lag keeps every vehicle within the channel's delay of the slowest,
