@@ -22,7 +22,13 @@ stepped past the arrival: it will use it late).
 
 Geometry: a frame sent at t_tx sees every vehicle where its latest nav at or before t_tx
 put it, whenever that nav arrived, so the fates and delays of range-dependent channels
-do not depend on the order in which processes ran.
+do not depend on the order in which processes ran. A paced netem (``paced``) holds a frame
+until that nav is in for the sender and every live receiver (its nav comes from another
+process, often a few ms after the frame; at t = 0 a receiver had no nav at all, so the
+first broadcast was decided without its range, unlike ``shoal sim``), and releases
+nothing past a held frame's time meanwhile. A frame held ``DEFER_MAX_S`` of wall time
+(a receiver that stopped publishing nav) is decided with what is known and counted
+``positions_late``.
 
 Callbacks only enqueue (thread-safe: Zenoh calls back on its own threads). Malformed
 input is counted per kind, never raised: the medium keeps running whatever is thrown at it.
@@ -30,6 +36,7 @@ input is counted per kind, never raised: the medium keeps running whatever is th
 
 from __future__ import annotations
 
+import time
 from collections import Counter
 
 from netem.channel import AcousticChannel
@@ -42,6 +49,7 @@ from shoal.protocol import serve_schemas
 
 TOPOLOGY_PERIOD_NS = 10_000_000_000
 HISTORY_SLACK_NS = 1_000_000_000     # keep nav this far behind the horizon (a paced netem's stragglers)
+DEFER_MAX_S = 2.0                    # a paced netem holds a frame this long at most for its geometry
 
 
 class NetemNode:
@@ -52,10 +60,15 @@ class NetemNode:
     def __init__(
         self, channel: AcousticChannel, bus: Bus, keys: Keys, hears: dict[str, list[str]],
         *, dt_ns: int, lead_ns: int = 0, topology_period_ns: int = TOPOLOGY_PERIOD_NS,
-        presence: Presence | None = None,
+        presence: Presence | None = None, nav_ns: int | None = None, paced: bool = False,
     ) -> None:
         self.channel, self.bus, self.keys = channel, bus, keys
         self.dt_ns, self.lead_ns = dt_ns, lead_ns
+        self.nav_ns = nav_ns or dt_ns
+        self.paced = paced
+        self._held: list[tuple[str, m.AcommsTx]] = []   # paced: frames waiting for their geometry
+        self._held_since = 0.0
+        self.positions_late = 0
         self.hears = {k: list(v) for k, v in hears.items()}
         self.channel.set_topology(self.hears)
         self._nav_in = Inbox()                        # (vid, raw nav payload)
@@ -193,6 +206,33 @@ class NetemNode:
             if keep:
                 del track[:keep]
 
+    def _geometry_known(self, incoming: list[tuple[str, m.AcommsTx]]) -> list[tuple[str, m.AcommsTx]]:
+        """Paced: of the held frames and ``incoming``, in order of transmit time, those whose
+        sender and live receivers have nav at their time's nav instant (the latest at or before
+        it: what ``shoal sim`` uses); the first that has not holds every later one back."""
+        now = time.monotonic()
+        if incoming and not self._held:
+            self._held_since = now
+        queue = sorted(self._held + incoming, key=lambda item: (item[1].t_ns, item[0]))
+        alive = self.presence.ids("agent")
+        expired = now - self._held_since > DEFER_MAX_S
+        for i, (vid, tx) in enumerate(queue):
+            need = tx.t_ns // self.nav_ns * self.nav_ns
+            for v in (vid, *self.channel.receivers_of(vid)):
+                track = self._nav.get(v)
+                if v in alive and (not track or track[-1][0] < need):
+                    break
+            else:
+                continue
+            if expired:                        # a receiver stopped saying where it is
+                self.positions_late += 1
+                self._held_since = now
+                continue
+            self._held = queue[i:]
+            return queue[:i]
+        self._held = []
+        return queue
+
     # -- work -------------------------------------------------------------------------
     def _apply_announce(self, msg: m.Announce) -> bool:
         new = {k: list(v) for k, v in self.hears.items()}
@@ -252,6 +292,10 @@ class NetemNode:
         known = t_ns + self.lead_ns
         self._take_nav()
         pending = self.inbox.drain()
+        if self.paced:
+            pending = self._geometry_known(pending)
+            if self._held:                      # nothing sent from a held frame's time on is in yet
+                known = min(known, self._held[0][1].t_ns)
         if pending:
             pending.sort(key=lambda item: (item[1].t_ns, item[0]))
             # fates that depend on other frames, or the link layer's actions, which run in
@@ -284,7 +328,8 @@ class NetemNode:
         return due if nxt is None else min(due, nxt - self.lead_ns)
 
     def has_input(self) -> bool:
-        return bool(len(self.inbox) or len(self.control) or self.presence.has_changes())
+        held = self._held and (len(self._nav_in) or time.monotonic() - self._held_since > DEFER_MAX_S)
+        return bool(len(self.inbox) or len(self.control) or self.presence.has_changes() or held)
 
     def heartbeat(self, t_ns: int) -> None:
         pass
@@ -299,6 +344,7 @@ class NetemNode:
                     **{f"arq_{k}": v for k, v in sorted(st.arq.items())}}
         return {"frames": st.frames, "delivered": st.delivered, "in_flight": self.channel.pending,
                 "submitted_late": self.submitted_late, "released_late": self.released_late,
+                "positions_late": self.positions_late,
                 **{f"dropped_{k}": v for k, v in sorted(st.dropped.items())}, **link}
 
     def values(self) -> dict[str, float]:

@@ -417,6 +417,7 @@ FIDELITY = {   # counter -> what it means; any of them above zero changed a resu
     "frames_used_late": "frames used after their arrival time",
     "released_late": "deliveries released after their arrival time",
     "submitted_late": "fates decided before a frame that could change them had come",
+    "positions_late": "fates decided without a receiver's nav at the frame's time (it stopped publishing)",
 }
 
 

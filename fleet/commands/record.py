@@ -42,9 +42,9 @@ def register(sub) -> None:
                    help="started as root (a container): give the file to the owner of its folder and drop "
                    "root (to that user, or to uid 1000 when root owns the folder)")
     r.add_argument("--exit-at-end", action="store_true",
-                   help="paced: finish the file and exit once the fleet clock is past clock.duration_s and no "
-                   "vehicle is still running (at most 30 s of wall time more), plus 2 s for the final stats; "
-                   "default: record until stopped. A lockstep recording always ends with the run.")
+                   help="paced: finish the file and exit once the fleet clock is past clock.duration_s and "
+                   "no vehicle is still running (at most 30 s of wall time more), plus 2 s for the final "
+                   "stats; default: record until stopped. A lockstep recording always ends with the run.")
     add_scenario_args(r)
     add_zenoh_args(r, listen=["tcp/127.0.0.1:0"], connect=[DEFAULT_NETEM], tls_id="recorder")
     r.set_defaults(func=run)

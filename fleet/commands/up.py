@@ -120,7 +120,8 @@ class Status:
             netem = self.stats.get("netem")
             delivered = netem.counters.get("delivered", 0) if netem else 0
             dropped = sum(v for k, v in netem.counters.items() if k.startswith("dropped_")) if netem else 0
-            defects = sum(self.total(k) for k in ("frames_used_late", "released_late", "submitted_late"))
+            defects = sum(self.total(k) for k in ("frames_used_late", "released_late", "submitted_late",
+                                                        "positions_late"))
             return (f"t {t_ns * 1e-9:7.1f} / {duration_s:g} s   worst coordination error {err:8.4f}   "
                     f"frames delivered {delivered}, dropped {dropped}   "
                     f"pacing: {self.total('pacing_late_steps')} steps late (no effect)   "

@@ -164,6 +164,33 @@ def test_two_fleets_on_one_network_do_not_mix(live, tmp_path):
     assert navs(read_recording(tmp_path / "a.mcap")) != navs(read_recording(tmp_path / "b.mcap"))
 
 
+def test_paced_range_dependent_fates_equal_the_in_process_run_from_t_0(live, tmp_path):
+    """Propagation on: each fate carries the sender-receiver range and the arrival time it
+    gives. A paced netem holds a frame until the receivers' nav at its time is in (at t = 0
+    that nav comes after the first frames: they were decided without a range before, so
+    their delay lacked range / c and their range was None), so every ChannelEvent equals
+    ``shoal sim``'s, field for field."""
+    sets = ["channel.propagation=true", "channel.latency_s=1.0"]
+    f = live(rtf=20.0, sets=["clock.duration_s=30", *sets])
+    f.start_netem()
+    f.start_recorder(tmp_path / "live.mcap")
+    for v in IDS:
+        f.start_agent(v)
+    for v in IDS:
+        assert f.procs[v].wait(timeout=60) == 0, f.log(v)
+    f.stop("record")
+    ref = tmp_path / "sim.mcap"
+    run(sc.load(PAPER, ["clock.duration_s=30", *sets]), ref)
+    events = lambda r: sorted(((e.src, e.dst, e.seq), e) for _, e in r.of_type(m.ChannelEvent)  # noqa: E731
+                              if e.t_tx_ns < 29e9)
+    live_ev, ref_ev = events(read_recording(tmp_path / "live.mcap")), events(read_recording(ref))
+    assert [k for k, _ in live_ev] == [k for k, _ in ref_ev]
+    first = [e for _, e in ref_ev if e.t_tx_ns == 0]
+    assert first and all(e.range_m is not None for e in first)
+    assert live_ev == ref_ev
+    assert "positions_late" not in " ".join(f.log("netem").split("fidelity")[1:])
+
+
 def test_netem_and_recorder_exit_by_themselves_at_the_end(live, tmp_path):
     """--exit-at-end (what the compose fleet uses): every process ends on its own, the file
     is finished and holds the whole run, the agents' final stats included."""
