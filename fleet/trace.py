@@ -10,7 +10,9 @@ holds them equal, so the metrics a sweep reports do not depend on which engine r
 - ``e_norm_m``: the path-following error |e| each vehicle published in its nav sample
   there (quantised at 1e-6 m, as recorded), shape (n, V);
 - ``fates``: every frame's fate in the order netem decided them: (t_ns, src, dst, seq,
-  t_tx_ns, fate, reason, t_rx_ns), ``reason`` and ``t_rx_ns`` None where they do not apply.
+  t_tx_ns, fate, reason, t_rx_ns), ``reason`` and ``t_rx_ns`` None where they do not apply;
+- ``error``: None, or the one line saying why the run stopped early (the batched engine
+  stops a diverged run alone and goes on with the others; the scalar engine raises).
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ class Trace:
     frames_sent: int = 0
     wall_s: float = 0.0
     engine: str = "scalar"
+    error: str | None = None           # why the run stopped early (a divergence), if it did
 
     @property
     def t_s(self) -> np.ndarray:

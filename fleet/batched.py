@@ -1,0 +1,668 @@
+"""The batched engine: the vehicles of many runs stepped at once, numpy across runs.
+
+A sweep runs one scenario many times with different parameters. The scalar engine
+(``fleet.trace.collect``) steps one vehicle at a time in Python, ~27 us a vehicle-step;
+here every vehicle of every run is a *lane* of a few numpy arrays, and one step of the
+whole batch is a few hundred array operations whatever the number of lanes.
+
+Bit-faithful by construction where it can be: the vehicle's arithmetic is the scalar
+engine's own code run on arrays. ``agents.dynamics.rhs`` / ``rk4_step`` and
+``agents.control.path_following`` / ``Helix.eval`` / ``dynamics.normalise`` are called
+(the last three as copies of the same bytecode whose ``math`` is numpy's: ``np.sqrt``,
+``np.cos`` and ``np.sin`` give the same doubles as libm's here, measured), so every
+lane does the same floating-point operations in the same order as its scalar vehicle.
+What is loop- or branch-shaped in the scalar code is written again here, term by term:
+the coordination law (``Coordinator.rate``: the sum over active neighbours in the order
+they were first heard), the broadcast grid and its jitter, the nav grid and its
+quantisation, and the channel (``netem.channel``/``netem.loss``: the same counter-based
+draws, the same order of fates). tests/sim/test_batched.py holds every run equal to its
+scalar run: gamma and positions within 1e-9 over 1000 s of the paper, every fate identical.
+
+Supported: every law, helix and line paths, any fleet and hears-map, broadcast offsets
+and jitter, any model parameters and gains, and the paper's channel abstractions: a fixed
+latency, propagation off or at a constant sound speed, ``max_range_m``, periodic and
+windowed outages (fleet-wide or per link), Bernoulli and Gilbert-Elliott burst losses, on
+an ideal modem (no time on air). ``unsupported`` names what is not (the scalar engine runs it).
+
+A run that diverges (a state beyond ``agents.vehicle.LIMITS``) stops alone: its trace
+carries ``error`` (the line ``DivergedError`` says) and what it recorded until then.
+"""
+
+from __future__ import annotations
+
+import time
+import types
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents import control, dynamics
+from agents.vehicle import LIMITS, DivergedError, Vehicle
+from fleet.trace import Fate, Trace
+from shoal import paths as shoal_paths
+from shoal import scenario as sc
+from shoal.clock import s_to_ns
+from shoal.frame import FRAME_BYTES
+from shoal.rng import name_key, stream_base
+
+# -- the scalar code, run on arrays -----------------------------------------------------
+_np_math = types.SimpleNamespace(sqrt=np.sqrt, cos=np.cos, sin=np.sin)
+
+
+def _on_arrays(fn):
+    """``fn``'s own bytecode with ``math`` bound to numpy: the same operations, elementwise."""
+    return types.FunctionType(fn.__code__, {**fn.__globals__, "math": _np_math}, fn.__name__,
+                              fn.__defaults__, fn.__closure__)
+
+
+_path_following = _on_arrays(control.path_following)
+_normalise = _on_arrays(dynamics.normalise)
+_helix_eval = _on_arrays(shoal_paths.Helix.eval)
+_line_eval = shoal_paths.Line.eval
+_rhs, _rk4_step = dynamics.rhs, dynamics.rk4_step
+
+_M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+def _uniform_at(base: np.ndarray, counter: np.ndarray) -> np.ndarray:
+    """``shoal.rng.uniform_at`` on uint64 arrays (numpy's uint64 arithmetic wraps as & M64)."""
+    with np.errstate(over="ignore"):
+        z = (base ^ counter.astype(np.uint64)) + np.uint64(0x9E3779B97F4A7C15)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return (z >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
+
+
+def _uniform2_at(base: int, counter: int) -> tuple[float, float]:
+    from shoal.rng import uniform2_at
+
+    return uniform2_at(base, counter)
+
+
+# -- what is supported -------------------------------------------------------------------
+def unsupported(scn: sc.Scenario) -> str | None:
+    """None if ``run_batch`` runs ``scn`` exactly as the scalar engine does, else one line
+    naming the key and why (the scalar engine runs it)."""
+    for name, p in scn.paths.items():
+        if not isinstance(p, sc.HelixPathCfg | sc.LinePathCfg):
+            return f"paths.{name}: {p.__class__.__name__.removesuffix('PathCfg').lower()} paths are scalar-only"
+    ch = scn.channel
+    if ch.snr is not None:
+        return "channel.snr: the SNR chain is scalar-only"
+    if ch.collisions != "none":
+        return f"channel.collisions: {ch.collisions!r} collisions are scalar-only"
+    if ch.half_duplex:
+        return "channel.half_duplex: half-duplex modems are scalar-only"
+    if ch.mac.kind != "aloha":
+        return f"channel.mac.kind: {ch.mac.kind} is scalar-only"
+    if ch.modem.airtime_s(FRAME_BYTES) != 0.0 or ch.modem.max_frame_bytes < FRAME_BYTES:
+        return f"channel.modem: {ch.modem.preset!r} has time on air or a short frame; scalar-only"
+    needs_range = ch.propagation or ch.max_range_m is not None
+    if needs_range and ch.sound_speed.model != "constant" and ch.propagation:
+        return f"channel.sound_speed.model: {ch.sound_speed.model!r} is scalar-only (constant is batched)"
+    return None
+
+
+# -- the lanes ---------------------------------------------------------------------------
+class _Lanes:
+    """Per-lane arrays (the last axis is the lane); ``keep`` compacts all of them at once."""
+
+    def keep(self, mask: np.ndarray) -> None:
+        for name, value in list(vars(self).items()):
+            if isinstance(value, np.ndarray):
+                setattr(self, name, value[..., mask])
+
+
+def _col(values, dtype=np.float64) -> np.ndarray:
+    return np.asarray(values, dtype=dtype)
+
+
+def _flat(a: np.ndarray):
+    """A per-lane row as a Python float when every lane has the same value (the same double,
+    a cheaper operand), else the array itself."""
+    if a.size and np.all(a == a[0]) and not np.signbit(a).any() ^ np.signbit(a).all():
+        return float(a[0])
+    return a
+
+
+@dataclass
+class _Run:
+    scn: sc.Scenario
+    ids: tuple[str, ...]
+    first: int                 # its first lane's global id
+    n_steps: int
+    end_ns: int
+    dt_ns: int
+    nav_ns: int
+    rows: int
+    gamma: np.ndarray
+    pos: np.ndarray
+    e_norm: np.ndarray
+    frames_sent: int = 0
+    steps: int = 0
+    error: str | None = None
+    final_gamma: dict | None = None
+
+
+class _Batch:
+    def __init__(self, scns: list[sc.Scenario]) -> None:
+        self.runs: list[_Run] = []
+        vehicles: list[Vehicle] = []
+        lane_run, lane_col, lane_slots = [], [], []
+        for r, scn in enumerate(scns):
+            ids = tuple(scn.ids())
+            dt_ns = s_to_ns(scn.clock.dt_s)
+            nav_ns = s_to_ns(1.0 / scn.clock.nav_rate_hz)
+            end_ns = s_to_ns(scn.clock.duration_s) // dt_ns * dt_ns
+            rows = -(-end_ns // nav_ns)
+            V = len(ids)
+            self.runs.append(_Run(scn, ids, len(vehicles), -(-end_ns // dt_ns), end_ns, dt_ns, nav_ns, rows,
+                                  np.full((rows, V), np.nan), np.full((rows, V, 3), np.nan),
+                                  np.full((rows, V), np.nan)))
+            for j, cfg in enumerate(scn.vehicle):
+                vehicles.append(Vehicle(cfg, scn))
+                lane_run.append(r)
+                lane_col.append(j)
+                lane_slots.append([ids.index(h) for h in cfg.hears])
+        self.vehicles = vehicles
+        G = len(vehicles)
+        self.G = G
+        D = max((len(s) for s in lane_slots), default=0)
+        self.D = D
+        L = _Lanes()
+        self.L = L
+        L.gid = np.arange(G)
+        L.run = _col(lane_run, np.int64)
+        L.col = _col(lane_col, np.int64)
+        L.x = _col([v.x for v in vehicles]).T.copy()                  # (13, G)
+        L.gamma = _col([v.gamma for v in vehicles])
+        L.C = _col([v.model.fast for v in vehicles]).T.copy()         # (31, G)
+        L.P = _col([v.model.packed for v in vehicles]).T.copy()       # (23, G)
+        L.lim = _col([(v.model.tau_u_min, v.model.tau_u_max, v.model.tau_q_max, v.model.tau_r_max)
+                      for v in vehicles]).T.copy()
+        L.gains = _col([(v.gains.d, v.gains.ell, v.gains.k, *v.gains.k2) for v in vehicles]).T.copy()
+        L.vL = _col([v.v_L for v in vehicles])
+        L.vLd = _col([v.v_L_dot for v in vehicles])
+        L.lead = _col([v.coord.lead for v in vehicles])
+        L.kc = _col([v.coord.k for v in vehicles])
+        L.stamped = _col([v.coord.law == "stamped" for v in vehicles], bool)
+        L.stale_ns = _col([v.coord.stale_after_ns for v in vehicles], np.int64)
+        L.dt_ns = _col([v.dt_ns for v in vehicles], np.int64)
+        L.dt_s = _col([v.dt_s for v in vehicles])
+        L.nav_ns = _col([v.nav_ns for v in vehicles], np.int64)
+        L.bcast_ns = _col([v.broadcast_ns for v in vehicles], np.int64)
+        L.jit_ns = _col([v.jitter_ns for v in vehicles], np.int64)
+        L.jit_base = np.array([stream_base(v._seed, v._jitter_key) for v in vehicles], dtype=np.uint64)
+        L.slot_ns = _col([v._slot_ns for v in vehicles], np.int64)
+        L.next_tx = _col([v._next_tx_ns for v in vehicles], np.int64)
+        L.next_nav = _col([v._next_nav_ns for v in vehicles], np.int64)
+        L.seq = np.zeros(G, np.int64)
+        L.navpos = np.full((3, G), np.nan)                            # netem's view: the latest nav
+        # paths: helix (r, w, phi, c2, o) or line (o, d)
+        kinds, prm = [], []
+        for v in vehicles:
+            p = v.path
+            if isinstance(p, shoal_paths.Helix):
+                kinds.append(0)
+                prm.append((p.r, p.w, p.phi, p.c2, *p.o, 0.0, 0.0, 0.0))
+            else:
+                kinds.append(1)
+                prm.append((0.0, 0.0, 0.0, 0.0, *p.o, *p.d))
+        L.line = _col(kinds, bool)
+        L.path = _col(prm).T.copy()                                   # (10, G)
+        # neighbours: slot j of a lane is its j-th entry of hears
+        L.nb_has = np.zeros((D, G), bool)
+        L.nb_valid = np.zeros((D, G), bool)
+        for g, s in enumerate(lane_slots):
+            L.nb_valid[: len(s), g] = True
+        L.nb_g = np.zeros((D, G))
+        L.nb_stamp = np.zeros((D, G), np.int64)
+        L.nb_rx = np.zeros((D, G), np.int64)
+        L.nb_rank = np.full((D, G), np.iinfo(np.int64).max)           # first heard: insertion order
+        L.nb_order = np.tile(np.arange(D)[:, None], (1, G))
+        self._rank = 0
+        self.pos_of = np.arange(G)                                     # gid -> lane now (-1: gone)
+        self._links(scns, lane_slots)
+        self.schedule: dict[int, list[tuple]] = {}
+        self.fates: list[tuple] = []
+        self._refresh()
+
+    # -- the channel's links ----------------------------------------------------------
+    def _links(self, scns, lane_slots) -> None:
+        """Every directed link, grouped by sender (gid order), each sender's in netem's
+        fan-out order (receivers sorted by id), with its random streams and its burst chain."""
+        src, dst, slot, srank, drank, bern, burst = [], [], [], [], [], [], []
+        per_src: dict[int, list] = {}
+        for r, run in enumerate(self.runs):
+            ids = run.ids
+            by_name = sorted(range(len(ids)), key=lambda j: ids[j])
+            rank = {j: i for i, j in enumerate(by_name)}
+            seed = scns[r].seed
+            for j in by_name:                   # sorted(hears): receivers in id order
+                for s_slot, s in enumerate(lane_slots[run.first + j]):
+                    per_src.setdefault(run.first + s, []).append(
+                        (run.first + j, s_slot, rank[s], rank[j],
+                         stream_base(seed, name_key("bernoulli", ids[s], ids[j])),
+                         stream_base(seed, name_key("burst", ids[s], ids[j]))))
+        ptr = [0]
+        for g in range(self.G):
+            for d, sl, sr, dr, b1, b2 in per_src.get(g, ()):
+                src.append(g)
+                dst.append(d)
+                slot.append(sl)
+                srank.append(sr)
+                drank.append(dr)
+                bern.append(b1)
+                burst.append(b2)
+            ptr.append(len(src))
+        self.k_ptr = np.array(ptr, np.int64)
+        self.k_src, self.k_dst = np.array(src, np.int64), np.array(dst, np.int64)
+        self.k_slot = np.array(slot, np.int64)
+        self.k_srank, self.k_drank = np.array(srank, np.int64), np.array(drank, np.int64)
+        self.k_bern = np.array(bern, np.uint64)
+        self.k_burst_base = burst
+        self.k_bad: list[bool | None] = [None] * len(src)
+        self.k_at = [0] * len(src)
+        lane_run = np.repeat(np.arange(len(self.runs)), [len(r.ids) for r in self.runs])
+        self.k_run = lane_run[self.k_src] if len(src) else np.zeros(0, np.int64)
+        # per-run channel constants, looked up per link
+        ch = [s.channel for s in scns]
+        self.r_nsteps = np.array([r.n_steps for r in self.runs], np.int64)
+        self.r_latency = np.array([s_to_ns(c.latency_s) for c in ch], np.int64)
+        self.r_prop = np.array([c.propagation for c in ch], bool)
+        self.r_c = np.array([c.sound_speed.c_mps for c in ch])
+        self.r_maxr = np.array([np.inf if c.max_range_m is None else c.max_range_m for c in ch])
+        self.r_has_maxr = np.array([c.max_range_m is not None for c in ch], bool)
+        self.r_p = np.array([c.bernoulli.p for c in ch])
+        self.r_burst = [c.burst for c in ch]
+        self.needs_range = bool(np.any(self.r_prop) or np.any(self.r_has_maxr))
+        # outages: periodic per link (applies, period, up, phase) and windows
+        n = len(src)
+        self.o_per = np.zeros(n, bool)
+        self.o_period = np.ones(n, np.int64)
+        self.o_up = np.zeros(n, np.int64)
+        self.o_phase = np.zeros(n, np.int64)
+        self.o_windows: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        wmax = max((len(c.outage_windows) for c in ch), default=0)
+        w_on = np.zeros((wmax, n), bool)
+        w_start = np.zeros((wmax, n), np.int64)
+        w_end = np.zeros((wmax, n), np.int64)
+        for i in range(n):
+            run = self.runs[self.k_run[i]]
+            c = ch[self.k_run[i]]
+            s_id, d_id = run.ids[self.k_src[i] - run.first], run.ids[self.k_dst[i] - run.first]
+            o = c.outage
+            if o is not None and o.down_fraction > 0 and (o.links is None or (s_id, d_id) in
+                                                         {tuple(x) for x in o.links}):
+                self.o_per[i] = True
+                self.o_period[i] = s_to_ns(o.period_s)
+                self.o_up[i] = s_to_ns(o.period_s * (1.0 - o.down_fraction))
+                self.o_phase[i] = s_to_ns(o.phase_s)
+            for w, win in enumerate(c.outage_windows):
+                if win.links is None or (s_id, d_id) in {tuple(x) for x in win.links}:
+                    w_on[w, i] = True
+                    w_start[w, i], w_end[w, i] = s_to_ns(win.start_s), s_to_ns(win.end_s)
+        self.o_windows = [(w_on[w], w_start[w], w_end[w]) for w in range(wmax)]
+
+    # -- bookkeeping --------------------------------------------------------------------
+    def _refresh(self) -> None:
+        """After the lanes changed: the operands of the vehicle's arithmetic."""
+        L = self.L
+        self.pos_of[:] = -1
+        self.pos_of[L.gid] = np.arange(L.gid.size)
+        self.Ct = tuple(_flat(row) for row in L.C)
+        P = tuple(_flat(row) for row in L.P)
+        g = [_flat(row) for row in L.gains]
+        self.G_ns = types.SimpleNamespace(d=g[0], ell=g[1], k=g[2], k2=(g[3], g[4], g[5]))
+        self.model_ns = types.SimpleNamespace(packed=P)
+        pr = [_flat(row) for row in L.path]
+        self.helix_ns = types.SimpleNamespace(r=pr[0], w=pr[1], phi=pr[2], c2=pr[3], o=(pr[4], pr[5], pr[6]))
+        self.line_ns = types.SimpleNamespace(o=(pr[4], pr[5], pr[6]), d=(pr[7], pr[8], pr[9]))
+        self.all_line = bool(L.line.all()) if L.line.size else False
+        self.any_line = bool(L.line.any())
+        self.vL, self.vLd = _flat(L.vL), _flat(L.vLd)
+        self.dt_s = _flat(L.dt_s)
+        self.arange = np.arange(L.gid.size)
+
+    def _drop_runs(self, runs: set[int]) -> None:
+        self.L.keep(~np.isin(self.L.run, list(runs)))
+        self._refresh()
+
+    # -- one step of every lane ----------------------------------------------------------
+    def run(self) -> None:
+        n_max = max((r.n_steps for r in self.runs), default=0)
+        ends: dict[int, set[int]] = {}
+        for i, r in enumerate(self.runs):
+            ends.setdefault(r.n_steps, set()).add(i)
+        for k in range(n_max):
+            if k in ends:
+                self._finish(ends[k])
+            L = self.L
+            if not L.gid.size:
+                break
+            t = k * L.dt_ns
+            rec = t % L.nav_ns == 0        # observe: the state at t, before the step
+            if rec.any():
+                self._observe(rec, t)
+            deliveries = self.schedule.pop(k, None)
+            if deliveries is not None:
+                self._receive(deliveries)
+            while True:
+                ok, v_r, tau_raw, e = self._laws(t)
+                if ok.all():
+                    break
+                self._diverge(~ok, t, tau_raw)      # those runs stop; the others go on
+                L = self.L
+                if not L.gid.size:
+                    return
+                t = k * L.dt_ns
+            x, gamma = tuple(L.x), L.gamma
+            lm = L.lim
+            tau = (np.minimum(np.maximum(tau_raw[0], lm[0]), lm[1]),
+                   np.minimum(np.maximum(tau_raw[1], -lm[2]), lm[2]),
+                   np.minimum(np.maximum(tau_raw[2], -lm[3]), lm[3]))
+            nav = t >= L.next_nav
+            if nav.any():
+                self._nav(nav, t, x, e)
+            tx = t >= L.next_tx
+            if tx.any():
+                self._transmit(tx, t, k, gamma)
+            L.x = np.array(_normalise(_rk4_step(_rhs, x, tau, self.Ct, self.dt_s)))
+            L.gamma = gamma + v_r * self.dt_s
+        self._finish({i for i, r in enumerate(self.runs) if r.final_gamma is None and r.error is None})
+
+    def _laws(self, t):
+        """``Vehicle.step`` up to the input: the state check, the coordination rate, the path
+        and the path-following law, and the force check. (ok per lane, v_r, tau_raw, e)."""
+        L, lim = self.L, LIMITS
+        x, gamma = tuple(L.x), L.gamma
+        p = lim.position_m
+        v2 = x[7] * x[7] + x[8] * x[8] + x[9] * x[9]
+        w2 = x[10] * x[10] + x[11] * x[11] + x[12] * x[12]
+        q2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6]
+        ok = ((np.abs(x[0]) <= p) & (np.abs(x[1]) <= p) & (np.abs(x[2]) <= p)
+              & (v2 <= lim.speed_mps * lim.speed_mps) & (w2 <= lim.rate_radps * lim.rate_radps)
+              & (0.5 <= q2) & (q2 <= 2.0) & (np.abs(gamma) <= lim.gamma))
+        v_r = self._rate(t, gamma)
+        if self.all_line:
+            pd, pd1, pd2 = _line_eval(self.line_ns, gamma)
+        else:
+            pd, pd1, pd2 = _helix_eval(self.helix_ns, gamma)
+            if self.any_line:
+                lp, lp1, lp2 = _line_eval(self.line_ns, gamma)
+                pd, pd1, pd2 = ([np.where(L.line, a, b) for a, b in zip(lq, hq, strict=True)]
+                                for lq, hq in ((lp, pd), (lp1, pd1), (lp2, pd2)))
+        with np.errstate(all="ignore"):        # a diverged lane's nan or inf: caught just below
+            tau_raw, e = _path_following(x, pd, pd1, pd2, self.vL, self.vLd, self.G_ns, self.model_ns)
+        f = lim.force
+        ok &= (np.abs(tau_raw[0]) <= f) & (np.abs(tau_raw[1]) <= f) & (np.abs(tau_raw[2]) <= f)
+        return ok, v_r, tau_raw, e
+
+    # -- parts of a step --------------------------------------------------------------
+    def _observe(self, rec, t) -> None:
+        L = self.L
+        for lane in np.flatnonzero(rec):
+            run = self.runs[L.run[lane]]
+            row = int(t[lane]) // run.nav_ns
+            c = L.col[lane]
+            run.gamma[row, c] = L.gamma[lane]
+            run.pos[row, c] = L.x[:3, lane]
+
+    def _rate(self, t, gamma):
+        """``Coordinator.rate`` on every lane: the active neighbours' terms summed in the
+        order they were first heard (as the scalar's dict keeps them)."""
+        L, D = self.L, self.D
+        if D == 0:
+            return L.vL.copy()
+        horizon = t - L.stale_ns
+        n = np.zeros(gamma.size, np.int64)
+        terms = []
+        for j in range(D):
+            act = L.nb_has[j] & (L.nb_rx[j] >= horizon) & (L.nb_rx[j] <= t)
+            gj = L.nb_g[j]
+            if L.stamped.any():
+                gj = np.where(L.stamped, gj + L.vL * (t - L.nb_stamp[j]).astype(np.float64) * 1e-9, gj)
+            terms.append(np.where(act, gamma - gj, 0.0))
+            n += act
+        acc = 0.0
+        if D <= 2:          # a + b == b + a: the order cannot matter
+            for term in terms:
+                acc = acc + term
+        else:
+            T = np.stack(terms)
+            for i in range(D):
+                acc = acc + T[L.nb_order[i], self.arange]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            v = L.lead - L.kc * acc / n
+        return np.where(n == 0, L.vL, v)
+
+    def _nav(self, nav, t, x, e) -> None:
+        L = self.L
+        lanes = np.flatnonzero(nav)
+        e0, e1, e2 = e[0][lanes], e[1][lanes], e[2][lanes]
+        e_norm = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        q = np.rint(e_norm * 1e6) / 1e6
+        tl = t[lanes]
+        for i, lane in enumerate(lanes):
+            run = self.runs[L.run[lane]]
+            run.e_norm[int(tl[i]) // run.nav_ns, L.col[lane]] = q[i]
+        if self.needs_range:
+            L.navpos[:, lanes] = np.rint(np.stack([x[0][lanes], x[1][lanes], x[2][lanes]]) * 1e6) / 1e6
+        L.next_nav[lanes] += L.nav_ns[lanes]
+
+    def _transmit(self, tx, t, k, gamma) -> None:
+        """The frames of step ``k`` and their fates, as netem decides them at its next tick."""
+        L = self.L
+        lanes = np.flatnonzero(tx)
+        gids = L.gid[lanes]
+        seq = L.seq[lanes].copy()
+        t_tx = t[lanes]
+        g_sent = gamma[lanes]
+        for lane in lanes:
+            self.runs[L.run[lane]].frames_sent += 1
+        L.seq[lanes] = (seq + 1) & 0xFFFFFFFF
+        slot = L.slot_ns[lanes] + L.bcast_ns[lanes]
+        L.slot_ns[lanes] = slot
+        jit = L.jit_ns[lanes]
+        nxt = slot.copy()
+        has_j = jit > 0
+        if has_j.any():
+            u = _uniform_at(L.jit_base[lanes][has_j], slot[has_j])
+            dtl = L.dt_ns[lanes][has_j]
+            nxt[has_j] += np.floor(u * jit[has_j].astype(np.float64)).astype(np.int64) // dtl * dtl
+        L.next_tx[lanes] = nxt
+        # the links of these senders
+        starts, stops = self.k_ptr[gids], self.k_ptr[gids + 1]
+        counts = stops - starts
+        if not counts.sum():
+            return
+        which = np.repeat(np.arange(lanes.size), counts)
+        links = np.repeat(starts - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
+        lseq, ltx, lg = seq[which], t_tx[which], g_sent[which]
+        run = self.k_run[links]
+        src_lane = lanes[which]
+        dst_lane = self.pos_of[self.k_dst[links]]
+        n = links.size
+        reason = np.zeros(n, np.int8)       # 0 delivered, 1 out_of_range, 2 outage, 3 bernoulli, 4 burst
+        rng = None
+        if self.needs_range:
+            P = L.navpos
+            dx = P[0, dst_lane] - P[0, src_lane]
+            dy = P[1, dst_lane] - P[1, src_lane]
+            dz = P[2, dst_lane] - P[2, src_lane]
+            rng = np.sqrt(dx * dx + dy * dy + dz * dz)
+            reason[self.r_has_maxr[run] & (rng > self.r_maxr[run])] = 1
+        down = self.o_per[links] & (np.mod(ltx - self.o_phase[links], self.o_period[links]) >= self.o_up[links])
+        for on, start, end in self.o_windows:
+            down |= on[links] & (start[links] <= ltx) & (ltx < end[links])
+        reason[(reason == 0) & down] = 2
+        p = self.r_p[run]
+        lossy = (reason == 0) & (p > 0.0)
+        if lossy.any():
+            u = _uniform_at(self.k_bern[links[lossy]], lseq[lossy])
+            idx = np.flatnonzero(lossy)
+            reason[idx[u < p[lossy]]] = 3
+        for i in np.flatnonzero(reason == 0):
+            b = self.r_burst[run[i]]
+            if b is not None and self._burst(b, int(links[i]), int(lseq[i]), int(ltx[i])):
+                reason[i] = 4
+        ok = reason == 0
+        t_arr = np.zeros(n, np.int64)
+        if ok.any():
+            travel = np.zeros(n)
+            if rng is not None:
+                prop = self.r_prop[run]
+                travel = np.where(prop, rng / self.r_c[run], 0.0)
+            t_arr = ltx + self.r_latency[run] + np.rint((travel + 0.0) * 1e9).astype(np.int64)
+            # used at the first step at or after both netem's tick (k + 1) and the arrival
+            dtl = L.dt_ns[dst_lane]
+            use = np.maximum(k + 1, -(-t_arr // dtl))
+            good = ok & (use < self.r_nsteps[run])
+            for su in np.unique(use[good]):
+                sel = good & (use == su)
+                self.schedule.setdefault(int(su), []).append(
+                    (self.k_dst[links[sel]], self.k_slot[links[sel]], lg[sel], ltx[sel], t_arr[sel],
+                     np.full(int(sel.sum()), k), self.k_srank[links[sel]]))
+        self.fates.append((run, np.full(n, k), links, lseq, ltx, reason, t_arr))
+
+    def _burst(self, b, link: int, seq: int, t_ns: int) -> bool:
+        """``netem.loss.burst_loss`` for one link (its chain advances in the link's frame order)."""
+        from netem import physics
+
+        u, u_loss = _uniform2_at(self.k_burst_base[link], seq)
+        if self.k_bad[link] is None:
+            bad = u < b.p_gb_per_s / (b.p_gb_per_s + b.p_bg_per_s)
+        else:
+            bad = self.k_bad[link]
+            dt_s = max(0, t_ns - self.k_at[link]) * 1e-9
+            stay = (physics.ge_stay_bad if bad else physics.ge_stay_good)(b.p_gb_per_s, b.p_bg_per_s, dt_s)
+            if u >= stay:
+                bad = not bad
+        self.k_bad[link], self.k_at[link] = bad, t_ns
+        return u_loss < (b.loss_bad if bad else b.loss_good)
+
+    def _receive(self, deliveries) -> None:
+        """``Coordinator.receive`` of the frames used at this step, in the order the scalar
+        vehicle takes them (by netem tick, then arrival, then submission)."""
+        L = self.L
+        dst, slot, g, stamp, t_arr, k_tx, srank = (np.concatenate(c) for c in zip(*deliveries, strict=True))
+        lane = self.pos_of[dst]
+        keep = lane >= 0
+        if not keep.all():
+            dst, slot, g, stamp, t_arr, k_tx, srank, lane = (a[keep] for a in (dst, slot, g, stamp, t_arr, k_tx,
+                                                                               srank, lane))
+        order = np.lexsort((srank, t_arr, k_tx, lane))
+        lane, slot, g, stamp, t_arr = lane[order], slot[order], g[order], stamp[order], t_arr[order]
+        key = lane * max(self.D, 1) + slot
+        new_first = False
+        if np.unique(key).size == key.size:
+            accept = ~L.nb_has[slot, lane] | (stamp > L.nb_stamp[slot, lane])
+            first = ~L.nb_has[slot, lane]
+            a_l, a_s = lane[accept], slot[accept]
+            L.nb_g[a_s, a_l], L.nb_stamp[a_s, a_l], L.nb_rx[a_s, a_l] = g[accept], stamp[accept], t_arr[accept]
+            if first.any():
+                new_first = True
+                L.nb_rank[slot[first], lane[first]] = self._rank + np.arange(int(first.sum()))
+                self._rank += int(first.sum())
+            L.nb_has[a_s, a_l] = True
+        else:
+            for i in range(key.size):
+                ln, sl = lane[i], slot[i]
+                if L.nb_has[sl, ln] and stamp[i] <= L.nb_stamp[sl, ln]:
+                    continue
+                if not L.nb_has[sl, ln]:
+                    L.nb_rank[sl, ln] = self._rank
+                    self._rank += 1
+                    new_first = True
+                L.nb_has[sl, ln] = True
+                L.nb_g[sl, ln], L.nb_stamp[sl, ln], L.nb_rx[sl, ln] = g[i], stamp[i], t_arr[i]
+        if new_first and self.D > 2:
+            L.nb_order = np.argsort(L.nb_rank, axis=0, kind="stable")
+
+    def _diverge(self, bad, t, tau_raw) -> None:
+        """The runs with a diverged lane stop: each says what its first diverged vehicle (in
+        scenario order, as the scalar engine meets it) would have raised."""
+        L = self.L
+        x, gamma = L.x, L.gamma
+        failed: set[int] = set()
+        for lane in np.flatnonzero(bad):
+            r = int(L.run[lane])
+            if r in failed:
+                continue
+            failed.add(r)
+            run = self.runs[r]
+            first = min(np.flatnonzero(bad & (L.run == r)), key=lambda ln: L.col[ln])
+            v = self.vehicles[L.gid[first]]
+            xs = tuple(float(a[first]) for a in x)
+            try:
+                v._check(int(t[first]), xs, float(gamma[first]))
+                tr = [float(a[first]) for a in tau_raw]
+                v._diverged(int(t[first]), "|tau| [N, N m]", max(map(abs, tr)), LIMITS.force)
+            except DivergedError as exc:
+                run.error = str(exc)
+            run.steps = int(t[first]) // run.dt_ns
+        self._drop_runs(failed)
+
+    def _finish(self, runs) -> None:
+        L = self.L
+        for r in runs:
+            run = self.runs[r]
+            if run.error is not None or run.final_gamma is not None:
+                continue
+            lanes = np.flatnonzero(L.run == r)
+            run.final_gamma = {run.ids[L.col[ln]]: float(L.gamma[ln]) for ln in lanes}
+            run.steps = run.n_steps
+        self._drop_runs(set(runs))
+
+    # -- the traces ---------------------------------------------------------------------
+    def traces(self, wall_s: float) -> list[Trace]:
+        names = ("delivered", "out_of_range", "outage", "bernoulli", "burst")
+        per_run: list[list[Fate]] = [[] for _ in self.runs]
+        if self.fates:
+            run, k, links, seq, ttx, reason, tarr = (np.concatenate(c) for c in zip(*self.fates, strict=True))
+            cls = (reason == 0).astype(np.int8)
+            order = np.lexsort((self.k_drank[links], self.k_srank[links], np.where(cls == 1, tarr, 0), cls, k, run))
+            run, links, seq, ttx, reason, tarr = (a[order] for a in (run, links, seq, ttx, reason, tarr))
+            src_col = self.k_src[links]
+            dst_col = self.k_dst[links]
+            starts = np.array([r.first for r in self.runs], np.int64)
+            src_col, dst_col = src_col - starts[run], dst_col - starts[run]
+            for r_, s, d, q, tt, rs, ta in zip(run.tolist(), src_col.tolist(), dst_col.tolist(), seq.tolist(),
+                                               ttx.tolist(), reason.tolist(), tarr.tolist(), strict=True):
+                ids = self.runs[r_].ids
+                if rs == 0:
+                    per_run[r_].append((ta, ids[s], ids[d], q, tt, "delivered", None, ta))
+                else:
+                    per_run[r_].append((tt, ids[s], ids[d], q, tt, "dropped", names[rs], None))
+        out = []
+        share = wall_s / len(self.runs) if self.runs else 0.0
+        for r, run in enumerate(self.runs):
+            scn = run.scn
+            tr = Trace(
+                ids=run.ids, hears={k: list(v) for k, v in scn.hears().items()}, v_L=scn.fleet.speed,
+                dt_s=scn.clock.dt_s, duration_s=run.steps * run.dt_ns * 1e-9,
+                t_ns=np.arange(run.rows, dtype=np.int64) * run.nav_ns, gamma=run.gamma, position_m=run.pos,
+                e_norm_m=run.e_norm, fates=per_run[r], final_gamma=run.final_gamma or {},
+                frames_sent=run.frames_sent, wall_s=share, engine="batched", error=run.error,
+            )
+            out.append(tr)
+        return out
+
+
+def run_batch(scns: list[sc.Scenario]) -> list[Trace]:
+    """Step the runs ``scns`` together; one ``Trace`` per scenario, equal to what
+    ``fleet.trace.collect`` returns for it (``engine = "batched"``, ``wall_s`` the batch's
+    wall time shared among the runs). Raises ValueError naming the reason for a scenario
+    the batched engine does not run (``unsupported``)."""
+    for i, scn in enumerate(scns):
+        why = unsupported(scn)
+        if why is not None:
+            raise ValueError(f"scenario {i} ({scn.fleet.name}): {why}")
+    t0 = time.perf_counter()
+    batch = _Batch(list(scns))
+    batch.run()
+    return batch.traces(time.perf_counter() - t0)
+
+
+__all__ = ["run_batch", "unsupported"]
