@@ -86,7 +86,8 @@ def unsupported(scn: sc.Scenario) -> str | None:
     naming the key and why (the scalar engine runs it)."""
     for name, p in scn.paths.items():
         if not isinstance(p, sc.HelixPathCfg | sc.LinePathCfg):
-            return f"paths.{name}: {p.__class__.__name__.removesuffix('PathCfg').lower()} paths are scalar-only"
+            kind = p.__class__.__name__.removesuffix("PathCfg").lower()
+            return f"paths.{name}: {kind} paths are scalar-only"
     ch = scn.channel
     if ch.snr is not None:
         return "channel.snr: the SNR chain is scalar-only"
@@ -118,11 +119,10 @@ def _col(values, dtype=np.float64) -> np.ndarray:
     return np.asarray(values, dtype=dtype)
 
 
-def _flat(a: np.ndarray):
-    """A per-lane row as a Python float when every lane has the same value (the same double,
-    a cheaper operand), else the array itself."""
-    if a.size and np.all(a == a[0]) and not np.signbit(a).any() ^ np.signbit(a).all():
-        return float(a[0])
+def _flat(a: np.ndarray) -> np.ndarray:
+    """A per-lane row as the operand of the vehicle's arithmetic. It stays an array even when
+    every lane has the same value: numpy multiplies two arrays of 600 in 0.52 us, a Python
+    float by one in 1.15 us (measured)."""
     return a
 
 
@@ -136,20 +136,37 @@ class _Run:
     dt_ns: int
     nav_ns: int
     rows: int
-    gamma: np.ndarray
-    pos: np.ndarray
-    e_norm: np.ndarray
+    base: int                  # where its nav rows start in the batch's flat buffers
     frames_sent: int = 0
     steps: int = 0
     error: str | None = None
     final_gamma: dict | None = None
 
 
+def numba_kernel():
+    """The compiled kernel module (``shoal[fast]``), or None when numba is not installed."""
+    try:
+        from fleet import _batched_numba
+    except ImportError:
+        return None
+    return _batched_numba
+
+
+KERNELS = ("auto", "numba", "numpy")
+
+
 class _Batch:
-    def __init__(self, scns: list[sc.Scenario]) -> None:
+    def __init__(self, scns: list[sc.Scenario], kernel: str = "auto") -> None:
+        if kernel not in KERNELS:
+            raise ValueError(f"kernel: expected one of {', '.join(KERNELS)}, got {kernel!r}")
+        self.nb = numba_kernel() if kernel != "numpy" else None
+        if kernel == "numba" and self.nb is None:
+            raise ValueError("kernel: 'numba' needs the numba package (pip install 'shoal[fast]')")
+        self.kernel = "numba" if self.nb is not None else "numpy"
         self.runs: list[_Run] = []
         vehicles: list[Vehicle] = []
         lane_run, lane_col, lane_slots = [], [], []
+        base = 0
         for r, scn in enumerate(scns):
             ids = tuple(scn.ids())
             dt_ns = s_to_ns(scn.clock.dt_s)
@@ -158,8 +175,8 @@ class _Batch:
             rows = -(-end_ns // nav_ns)
             V = len(ids)
             self.runs.append(_Run(scn, ids, len(vehicles), -(-end_ns // dt_ns), end_ns, dt_ns, nav_ns, rows,
-                                  np.full((rows, V), np.nan), np.full((rows, V, 3), np.nan),
-                                  np.full((rows, V), np.nan)))
+                                  base))
+            base += rows * V
             for j, cfg in enumerate(scn.vehicle):
                 vehicles.append(Vehicle(cfg, scn))
                 lane_run.append(r)
@@ -198,6 +215,12 @@ class _Batch:
         L.next_tx = _col([v._next_tx_ns for v in vehicles], np.int64)
         L.next_nav = _col([v._next_nav_ns for v in vehicles], np.int64)
         L.seq = np.zeros(G, np.int64)
+        # what the trace keeps, flat: lane at row i is at obase + i * ostride
+        L.obase = _col([self.runs[r].base + c for r, c in zip(lane_run, lane_col, strict=True)], np.int64)
+        L.ostride = _col([len(self.runs[r].ids) for r in lane_run], np.int64)
+        self.o_gamma = np.full(base, np.nan)
+        self.o_pos = np.full((3, base), np.nan)
+        self.o_enorm = np.full(base, np.nan)
         L.navpos = np.full((3, G), np.nan)                            # netem's view: the latest nav
         # paths: helix (r, w, phi, c2, o) or line (o, d)
         kinds, prm = [], []
@@ -276,6 +299,8 @@ class _Batch:
         self.r_has_maxr = np.array([c.max_range_m is not None for c in ch], bool)
         self.r_p = np.array([c.bernoulli.p for c in ch])
         self.r_burst = [c.burst for c in ch]
+        self.r_has_burst = np.array([c.burst is not None for c in ch], bool)
+        self.r_frames = np.zeros(len(self.runs), np.int64)
         self.needs_range = bool(np.any(self.r_prop) or np.any(self.r_has_maxr))
         # outages: periodic per link (applies, period, up, phase) and windows
         n = len(src)
@@ -324,6 +349,8 @@ class _Batch:
         self.vL, self.vLd = _flat(L.vL), _flat(L.vLd)
         self.dt_s = _flat(L.dt_s)
         self.arange = np.arange(L.gid.size)
+        same = lambda a: bool(np.all(a.view(np.int64) == a[:, :1].view(np.int64)))  # noqa: E731  (bitwise: -0.0 too)
+        self.same_model = bool(L.gid.size) and same(L.C) and same(L.P)
 
     def _drop_runs(self, runs: set[int]) -> None:
         self.L.keep(~np.isin(self.L.run, list(runs)))
@@ -349,7 +376,10 @@ class _Batch:
             if deliveries is not None:
                 self._receive(deliveries)
             while True:
-                ok, v_r, tau_raw, e = self._laws(t)
+                if self.nb is not None:
+                    ok, v_r, tau_raw, e, x_new, g_new = self._laws_numba(t)
+                else:
+                    ok, v_r, tau_raw, e = self._laws(t)
                 if ok.all():
                     break
                 self._diverge(~ok, t, tau_raw)      # those runs stop; the others go on
@@ -358,19 +388,32 @@ class _Batch:
                     return
                 t = k * L.dt_ns
             x, gamma = tuple(L.x), L.gamma
-            lm = L.lim
-            tau = (np.minimum(np.maximum(tau_raw[0], lm[0]), lm[1]),
-                   np.minimum(np.maximum(tau_raw[1], -lm[2]), lm[2]),
-                   np.minimum(np.maximum(tau_raw[2], -lm[3]), lm[3]))
+            if self.nb is None:
+                lm = L.lim
+                tau = (np.minimum(np.maximum(tau_raw[0], lm[0]), lm[1]),
+                       np.minimum(np.maximum(tau_raw[1], -lm[2]), lm[2]),
+                       np.minimum(np.maximum(tau_raw[2], -lm[3]), lm[3]))
+                x_new = np.array(_normalise(_rk4_step(_rhs, x, tau, self.Ct, self.dt_s)))
+                g_new = gamma + v_r * self.dt_s
             nav = t >= L.next_nav
             if nav.any():
                 self._nav(nav, t, x, e)
             tx = t >= L.next_tx
             if tx.any():
                 self._transmit(tx, t, k, gamma)
-            L.x = np.array(_normalise(_rk4_step(_rhs, x, tau, self.Ct, self.dt_s)))
-            L.gamma = gamma + v_r * self.dt_s
+            L.x, L.gamma = x_new, g_new
         self._finish({i for i, r in enumerate(self.runs) if r.final_gamma is None and r.error is None})
+
+    def _laws_numba(self, t):
+        """``_laws`` and the integration in one compiled pass over the lanes (``_batched_numba``)."""
+        L = self.L
+        n = L.gid.size
+        x_new, g_new, v_r = np.empty((13, n)), np.empty(n), np.empty(n)
+        e, tau_raw, ok = np.empty((3, n)), np.empty((3, n)), np.empty(n, bool)
+        self.nb.step_lanes(L.x, L.gamma, t, L.C, L.P, self.same_model, L.gains, L.lim, L.path, L.line, L.vL,
+                           L.vLd, L.lead, L.kc, L.stamped, L.stale_ns, L.dt_s, L.nb_has, L.nb_rx, L.nb_g,
+                           L.nb_stamp, L.nb_order, x_new, g_new, v_r, e, tau_raw, ok)
+        return ok, v_r, tau_raw, e, x_new, g_new
 
     def _laws(self, t):
         """``Vehicle.step`` up to the input: the state check, the coordination rate, the path
@@ -383,7 +426,7 @@ class _Batch:
         q2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6]
         ok = ((np.abs(x[0]) <= p) & (np.abs(x[1]) <= p) & (np.abs(x[2]) <= p)
               & (v2 <= lim.speed_mps * lim.speed_mps) & (w2 <= lim.rate_radps * lim.rate_radps)
-              & (0.5 <= q2) & (q2 <= 2.0) & (np.abs(gamma) <= lim.gamma))
+              & (q2 >= 0.5) & (q2 <= 2.0) & (np.abs(gamma) <= lim.gamma))
         v_r = self._rate(t, gamma)
         if self.all_line:
             pd, pd1, pd2 = _line_eval(self.line_ns, gamma)
@@ -402,12 +445,10 @@ class _Batch:
     # -- parts of a step --------------------------------------------------------------
     def _observe(self, rec, t) -> None:
         L = self.L
-        for lane in np.flatnonzero(rec):
-            run = self.runs[L.run[lane]]
-            row = int(t[lane]) // run.nav_ns
-            c = L.col[lane]
-            run.gamma[row, c] = L.gamma[lane]
-            run.pos[row, c] = L.x[:3, lane]
+        lanes = np.flatnonzero(rec)
+        at = L.obase[lanes] + t[lanes] // L.nav_ns[lanes] * L.ostride[lanes]
+        self.o_gamma[at] = L.gamma[lanes]
+        self.o_pos[:, at] = L.x[:3, lanes]
 
     def _rate(self, t, gamma):
         """``Coordinator.rate`` on every lane: the active neighbours' terms summed in the
@@ -443,10 +484,7 @@ class _Batch:
         e0, e1, e2 = e[0][lanes], e[1][lanes], e[2][lanes]
         e_norm = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
         q = np.rint(e_norm * 1e6) / 1e6
-        tl = t[lanes]
-        for i, lane in enumerate(lanes):
-            run = self.runs[L.run[lane]]
-            run.e_norm[int(tl[i]) // run.nav_ns, L.col[lane]] = q[i]
+        self.o_enorm[L.obase[lanes] + t[lanes] // L.nav_ns[lanes] * L.ostride[lanes]] = q
         if self.needs_range:
             L.navpos[:, lanes] = np.rint(np.stack([x[0][lanes], x[1][lanes], x[2][lanes]]) * 1e6) / 1e6
         L.next_nav[lanes] += L.nav_ns[lanes]
@@ -459,8 +497,7 @@ class _Batch:
         seq = L.seq[lanes].copy()
         t_tx = t[lanes]
         g_sent = gamma[lanes]
-        for lane in lanes:
-            self.runs[L.run[lane]].frames_sent += 1
+        np.add.at(self.r_frames, L.run[lanes], 1)
         L.seq[lanes] = (seq + 1) & 0xFFFFFFFF
         slot = L.slot_ns[lanes] + L.bcast_ns[lanes]
         L.slot_ns[lanes] = slot
@@ -493,7 +530,8 @@ class _Batch:
             dz = P[2, dst_lane] - P[2, src_lane]
             rng = np.sqrt(dx * dx + dy * dy + dz * dz)
             reason[self.r_has_maxr[run] & (rng > self.r_maxr[run])] = 1
-        down = self.o_per[links] & (np.mod(ltx - self.o_phase[links], self.o_period[links]) >= self.o_up[links])
+        phase = np.mod(ltx - self.o_phase[links], self.o_period[links])
+        down = self.o_per[links] & (phase >= self.o_up[links])
         for on, start, end in self.o_windows:
             down |= on[links] & (start[links] <= ltx) & (ltx < end[links])
         reason[(reason == 0) & down] = 2
@@ -503,9 +541,8 @@ class _Batch:
             u = _uniform_at(self.k_bern[links[lossy]], lseq[lossy])
             idx = np.flatnonzero(lossy)
             reason[idx[u < p[lossy]]] = 3
-        for i in np.flatnonzero(reason == 0):
-            b = self.r_burst[run[i]]
-            if b is not None and self._burst(b, int(links[i]), int(lseq[i]), int(ltx[i])):
+        for i in np.flatnonzero((reason == 0) & self.r_has_burst[run]).tolist():
+            if self._burst(self.r_burst[run[i]], int(links[i]), int(lseq[i]), int(ltx[i])):
                 reason[i] = 4
         ok = reason == 0
         t_arr = np.zeros(n, np.int64)
@@ -519,11 +556,18 @@ class _Batch:
             dtl = L.dt_ns[dst_lane]
             use = np.maximum(k + 1, -(-t_arr // dtl))
             good = ok & (use < self.r_nsteps[run])
-            for su in np.unique(use[good]):
-                sel = good & (use == su)
-                self.schedule.setdefault(int(su), []).append(
-                    (self.k_dst[links[sel]], self.k_slot[links[sel]], lg[sel], ltx[sel], t_arr[sel],
-                     np.full(int(sel.sum()), k), self.k_srank[links[sel]]))
+            if good.any():
+                idx = np.flatnonzero(good)
+                use, kl = use[idx], links[idx]
+                items = (self.k_dst[kl], self.k_slot[kl], lg[idx], ltx[idx], t_arr[idx],
+                         np.full(idx.size, k, np.int64), self.k_srank[kl])
+                first = int(use[0])
+                if np.all(use == first):       # one fixed latency: one step of use
+                    self.schedule.setdefault(first, []).append(items)
+                else:
+                    for su in np.unique(use).tolist():
+                        sel = use == su
+                        self.schedule.setdefault(su, []).append(tuple(a[sel] for a in items))
         self.fates.append((run, np.full(n, k), links, lseq, ltx, reason, t_arr))
 
     def _burst(self, b, link: int, seq: int, t_ns: int) -> bool:
@@ -550,8 +594,8 @@ class _Batch:
         lane = self.pos_of[dst]
         keep = lane >= 0
         if not keep.all():
-            dst, slot, g, stamp, t_arr, k_tx, srank, lane = (a[keep] for a in (dst, slot, g, stamp, t_arr, k_tx,
-                                                                               srank, lane))
+            cols = (dst, slot, g, stamp, t_arr, k_tx, srank, lane)
+            dst, slot, g, stamp, t_arr, k_tx, srank, lane = (a[keep] for a in cols)
         order = np.lexsort((srank, t_arr, k_tx, lane))
         lane, slot, g, stamp, t_arr = lane[order], slot[order], g[order], stamp[order], t_arr[order]
         key = lane * max(self.D, 1) + slot
@@ -560,7 +604,8 @@ class _Batch:
             accept = ~L.nb_has[slot, lane] | (stamp > L.nb_stamp[slot, lane])
             first = ~L.nb_has[slot, lane]
             a_l, a_s = lane[accept], slot[accept]
-            L.nb_g[a_s, a_l], L.nb_stamp[a_s, a_l], L.nb_rx[a_s, a_l] = g[accept], stamp[accept], t_arr[accept]
+            L.nb_g[a_s, a_l], L.nb_stamp[a_s, a_l] = g[accept], stamp[accept]
+            L.nb_rx[a_s, a_l] = t_arr[accept]
             if first.any():
                 new_first = True
                 L.nb_rank[slot[first], lane[first]] = self._rank + np.arange(int(first.sum()))
@@ -617,50 +662,58 @@ class _Batch:
 
     # -- the traces ---------------------------------------------------------------------
     def traces(self, wall_s: float) -> list[Trace]:
-        names = ("delivered", "out_of_range", "outage", "bernoulli", "burst")
+        reasons = np.array([None, "out_of_range", "outage", "bernoulli", "burst"], dtype=object)
+        fates = np.array(["delivered", "dropped", "dropped", "dropped", "dropped"], dtype=object)
+        names = np.array([v.id for v in self.vehicles], dtype=object)
         per_run: list[list[Fate]] = [[] for _ in self.runs]
         if self.fates:
             run, k, links, seq, ttx, reason, tarr = (np.concatenate(c) for c in zip(*self.fates, strict=True))
-            cls = (reason == 0).astype(np.int8)
-            order = np.lexsort((self.k_drank[links], self.k_srank[links], np.where(cls == 1, tarr, 0), cls, k, run))
-            run, links, seq, ttx, reason, tarr = (a[order] for a in (run, links, seq, ttx, reason, tarr))
-            src_col = self.k_src[links]
-            dst_col = self.k_dst[links]
-            starts = np.array([r.first for r in self.runs], np.int64)
-            src_col, dst_col = src_col - starts[run], dst_col - starts[run]
-            for r_, s, d, q, tt, rs, ta in zip(run.tolist(), src_col.tolist(), dst_col.tolist(), seq.tolist(),
-                                               ttx.tolist(), reason.tolist(), tarr.tolist(), strict=True):
-                ids = self.runs[r_].ids
-                if rs == 0:
-                    per_run[r_].append((ta, ids[s], ids[d], q, tt, "delivered", None, ta))
-                else:
-                    per_run[r_].append((tt, ids[s], ids[d], q, tt, "dropped", names[rs], None))
+            dlv = reason == 0
+            # netem's order: tick by tick; in a tick the drops (in submission order: sender,
+            # then receiver, by id), then the deliveries by arrival (ties in submission order)
+            by_arrival = np.where(dlv, tarr, 0)
+            order = np.lexsort((self.k_drank[links], self.k_srank[links], by_arrival, dlv, k, run))
+            cols = (run, links, seq, ttx, reason, tarr, dlv)
+            run, links, seq, ttx, reason, tarr, dlv = (a[order] for a in cols)
+            t_rx = tarr.astype(object)
+            t_rx[~dlv] = None
+            rows = list(zip(np.where(dlv, tarr, ttx).tolist(), names[self.k_src[links]].tolist(),
+                            names[self.k_dst[links]].tolist(), seq.tolist(), ttx.tolist(),
+                            fates[reason].tolist(), reasons[reason].tolist(), t_rx.tolist(), strict=True))
+            bounds = np.searchsorted(run, np.arange(len(self.runs) + 1))
+            per_run = [rows[bounds[r]:bounds[r + 1]] for r in range(len(self.runs))]
         out = []
         share = wall_s / len(self.runs) if self.runs else 0.0
         for r, run in enumerate(self.runs):
             scn = run.scn
+            V, seg = len(run.ids), slice(run.base, run.base + run.rows * len(run.ids))
             tr = Trace(
                 ids=run.ids, hears={k: list(v) for k, v in scn.hears().items()}, v_L=scn.fleet.speed,
                 dt_s=scn.clock.dt_s, duration_s=run.steps * run.dt_ns * 1e-9,
-                t_ns=np.arange(run.rows, dtype=np.int64) * run.nav_ns, gamma=run.gamma, position_m=run.pos,
-                e_norm_m=run.e_norm, fates=per_run[r], final_gamma=run.final_gamma or {},
-                frames_sent=run.frames_sent, wall_s=share, engine="batched", error=run.error,
+                t_ns=np.arange(run.rows, dtype=np.int64) * run.nav_ns,
+                gamma=self.o_gamma[seg].reshape(run.rows, V),
+                position_m=self.o_pos[:, seg].T.reshape(run.rows, V, 3).copy(),
+                e_norm_m=self.o_enorm[seg].reshape(run.rows, V), fates=per_run[r],
+                final_gamma=run.final_gamma or {},
+                frames_sent=int(self.r_frames[r]), wall_s=share, engine="batched", error=run.error,
             )
             out.append(tr)
         return out
 
 
-def run_batch(scns: list[sc.Scenario]) -> list[Trace]:
+def run_batch(scns: list[sc.Scenario], *, kernel: str = "auto") -> list[Trace]:
     """Step the runs ``scns`` together; one ``Trace`` per scenario, equal to what
     ``fleet.trace.collect`` returns for it (``engine = "batched"``, ``wall_s`` the batch's
     wall time shared among the runs). Raises ValueError naming the reason for a scenario
-    the batched engine does not run (``unsupported``)."""
+    the batched engine does not run (``unsupported``). ``kernel``: the vehicle arithmetic
+    compiled with numba (``shoal[fast]``; "auto" when it is installed) or as numpy array
+    operations; both give the same doubles."""
     for i, scn in enumerate(scns):
         why = unsupported(scn)
         if why is not None:
             raise ValueError(f"scenario {i} ({scn.fleet.name}): {why}")
     t0 = time.perf_counter()
-    batch = _Batch(list(scns))
+    batch = _Batch(list(scns), kernel)
     batch.run()
     return batch.traces(time.perf_counter() - t0)
 

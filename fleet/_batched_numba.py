@@ -1,0 +1,131 @@
+"""The batched engine's vehicle kernel compiled with numba (the optional ``shoal[fast]`` extra).
+
+The same scalar code as ``fleet.batched``'s numpy kernel, compiled: ``agents.dynamics.rhs``,
+``_axpy``, ``rk4_step``, ``normalise``, ``agents.control.path_following`` and
+``shoal.paths.Helix.eval`` / ``Line.eval`` are the scalar engine's own functions (copies of
+their bytecode whose callees are compiled too), looped over the lanes. numba compiles
+without fast-math (no reassociation, no fused multiply-add) and its ``math.sqrt``,
+``cos``, ``sin`` give libm's doubles: every lane does the scalar vehicle's operations in
+its order (tests/sim/test_batched.py holds both kernels to the scalar engine).
+
+Only ``Vehicle._check``, ``Coordinator.rate`` and ``Model.clip``, whose scalar forms raise
+or loop over a dict, are written again here, term by term.
+"""
+
+from __future__ import annotations
+
+import math
+import types
+from collections import namedtuple
+
+import numba
+import numpy as np
+from numba.np.unsafe.ndarray import to_fixed_tuple
+
+from agents import control, dynamics
+from agents.vehicle import LIMITS
+from shoal import paths as shoal_paths
+
+_jit = numba.njit(cache=False, fastmath=False, error_model="numpy")
+
+
+def _compiled(fn, **callees):
+    """``fn``'s bytecode with its module's callees replaced by compiled ones, compiled."""
+    glb = {**fn.__globals__, "math": math, **callees}
+    return _jit(types.FunctionType(fn.__code__, glb, fn.__name__, fn.__defaults__, fn.__closure__))
+
+
+_rhs = _compiled(dynamics.rhs)
+_axpy = _compiled(dynamics._axpy)
+_rk4_step = _compiled(dynamics.rk4_step, _axpy=_axpy)
+_normalise = _compiled(dynamics.normalise)
+_rotation = _compiled(dynamics.rotation)
+_hydro = _compiled(dynamics.hydro)
+_path_following = _compiled(control.path_following, rotation=_rotation, hydro=_hydro)
+_helix_eval = _compiled(shoal_paths.Helix.eval)
+_line_eval = _compiled(shoal_paths.Line.eval)
+
+Gains = namedtuple("Gains", "d ell k k2")
+ModelNT = namedtuple("ModelNT", "packed")
+HelixNT = namedtuple("HelixNT", "r w phi c2 o")
+LineNT = namedtuple("LineNT", "o d")
+
+_P_MAX, _V2_MAX, _W2_MAX = LIMITS.position_m, LIMITS.speed_mps ** 2, LIMITS.rate_radps ** 2
+_G_MAX, _F_MAX = LIMITS.gamma, LIMITS.force
+
+
+@_jit
+def step_lanes(X, gamma, t, C, P, same_model, gains, lim, path, line, vL, vLd, lead, kc, stamped, stale_ns,
+               dt_s, nb_has, nb_rx, nb_g, nb_stamp, nb_order, X_out, gamma_out, v_r_out, e_out, tau_out,
+               ok_out):
+    """One ``Vehicle.step`` of every lane (the state check, the coordination rate, the path,
+    the path-following law, the force check, the clip, RK4): the new state into ``X_out``
+    and ``gamma_out``, the rate, the error and the unclipped input, and whether the lane is
+    within ``LIMITS`` (a lane that is not is left as it was). ``same_model``: every lane has
+    lane 0's model constants (then built once: half the time of the integration, measured)."""
+    L = X.shape[1]
+    D = nb_has.shape[0]
+    C0 = to_fixed_tuple(C[:, 0], 31)
+    P0 = to_fixed_tuple(P[:, 0], 23)
+    for i in range(L):
+        Ci = C0 if same_model else to_fixed_tuple(C[:, i], 31)
+        Pi = P0 if same_model else to_fixed_tuple(P[:, i], 23)
+        x = to_fixed_tuple(X[:, i], 13)
+        g = gamma[i]
+        ok = (abs(x[0]) <= _P_MAX and abs(x[1]) <= _P_MAX and abs(x[2]) <= _P_MAX)
+        v2 = x[7] * x[7] + x[8] * x[8] + x[9] * x[9]
+        w2 = x[10] * x[10] + x[11] * x[11] + x[12] * x[12]
+        q2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6]
+        ok = ok and v2 <= _V2_MAX and w2 <= _W2_MAX and 0.5 <= q2 <= 2.0 and abs(g) <= _G_MAX
+        # Coordinator.rate: the active neighbours in the order they were first heard
+        ti = t[i]
+        horizon = ti - stale_ns[i]
+        acc = 0.0
+        n = 0
+        for o in range(D):
+            j = nb_order[o, i]
+            if not nb_has[j, i] or nb_rx[j, i] < horizon or nb_rx[j, i] > ti:
+                continue
+            gj = nb_g[j, i] + vL[i] * float(ti - nb_stamp[j, i]) * 1e-9 if stamped[i] else nb_g[j, i]
+            acc += g - gj
+            n += 1
+        v_r = vL[i] if n == 0 else lead[i] - kc[i] * acc / n
+        if line[i]:
+            pd, pd1, pd2 = _line_eval(LineNT((path[4, i], path[5, i], path[6, i]),
+                                             (path[7, i], path[8, i], path[9, i])), g)
+        else:
+            pd, pd1, pd2 = _helix_eval(HelixNT(path[0, i], path[1, i], path[2, i], path[3, i],
+                                               (path[4, i], path[5, i], path[6, i])), g)
+        G = Gains(gains[0, i], gains[1, i], gains[2, i], (gains[3, i], gains[4, i], gains[5, i]))
+        tau_raw, e = _path_following(x, pd, pd1, pd2, vL[i], vLd[i], G, ModelNT(Pi))
+        ok = ok and abs(tau_raw[0]) <= _F_MAX and abs(tau_raw[1]) <= _F_MAX and abs(tau_raw[2]) <= _F_MAX
+        ok_out[i] = ok
+        v_r_out[i] = v_r
+        for a in range(3):
+            e_out[a, i] = e[a]
+            tau_out[a, i] = tau_raw[a]
+        if not ok:
+            for a in range(13):
+                X_out[a, i] = x[a]
+            gamma_out[i] = g
+            continue
+        tau = (min(max(tau_raw[0], lim[0, i]), lim[1, i]),
+               min(max(tau_raw[1], -lim[2, i]), lim[2, i]),
+               min(max(tau_raw[2], -lim[3, i]), lim[3, i]))
+        y = _normalise(_rk4_step(_rhs, x, tau, Ci, dt_s[i]))
+        for a in range(13):
+            X_out[a, i] = y[a]
+        gamma_out[i] = g + v_r * dt_s[i]
+
+
+def warm() -> None:
+    """Compile now (a few seconds, once per process)."""
+    L, D = 1, 1
+    z = np.zeros
+    X = z((13, L))
+    X[3] = 1.0
+    step_lanes(X, z(L), z(L, np.int64), np.ones((31, L)), np.ones((23, L)), True, np.ones((6, L)),
+               np.ones((4, L)), np.ones((10, L)), z(L, bool), z(L), z(L), z(L), z(L), z(L, bool),
+               z(L, np.int64), z(L),
+               z((D, L), bool), z((D, L), np.int64), z((D, L)), z((D, L), np.int64), z((D, L), np.int64),
+               z((13, L)), z(L), z(L), z((3, L)), z((3, L)), z(L, bool))
