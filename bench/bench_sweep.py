@@ -1,0 +1,120 @@
+"""Sweep throughput: the scalar engine on two processes against the batched engine (issue 13).
+
+The same N runs of the paper scenario (1000 s each; run i has seed i and coordination.k
+spread over 0.05..0.15, so no two are alike), in this one process, one after the other:
+
+1. the scalar engine (``fleet.trace.collect``), the runs shared by a pool of two
+   processes (this machine has two cores);
+2. the batched engine (``fleet.batched.run_batch``), all runs stepped together in this
+   process (``--batched-processes 2``: the batch split in two halves, one per process),
+   with numba's kernel when it is installed (``shoal[fast]``), else numpy's
+   (``--kernel`` chooses). Its wall time includes compiling numba's kernel.
+
+Prints each engine's wall time, runs per second and microseconds per vehicle-step (wall
+time over runs x vehicles x steps), the ratio of the throughputs, and checks that the two
+engines agree on every run (gamma and positions within 1e-9, every fate).
+
+Usage: python bench/bench_sweep.py [--runs 200] [--duration 1000] [--kernel auto|numba|numpy]
+                                   [--batched-processes 1] [--skip-scalar]
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from fleet.batched import numba_kernel, run_batch  # noqa: E402
+from fleet.trace import collect  # noqa: E402
+from shoal import scenario as sc  # noqa: E402
+
+PAPER = ROOT / "scenarios" / "paper.toml"
+
+
+def scenario(i: int, n: int, duration: float) -> sc.Scenario:
+    return sc.load(PAPER, [f"seed={i}", f"coordination.k={0.05 + 0.1 * i / max(1, n - 1):.6f}",
+                           f"clock.duration_s={duration}"])
+
+
+def _scalar(args):
+    i, n, duration = args
+    return collect(scenario(i, n, duration))
+
+
+def _batched(args):
+    lo, hi, n, duration, kernel = args
+    return run_batch([scenario(i, n, duration) for i in range(lo, hi)], kernel=kernel)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--runs", type=int, default=200, help="paper runs in the sweep (default 200)")
+    ap.add_argument("--duration", type=float, default=1000.0, help="simulated seconds per run (default 1000)")
+    ap.add_argument("--kernel", choices=("auto", "numba", "numpy"), default="auto",
+                    help="the batched engine's vehicle kernel (auto: numba when installed)")
+    ap.add_argument("--batched-processes", type=int, choices=(1, 2), default=1,
+                    help="split the batch over this many processes (default 1)")
+    ap.add_argument("--skip-scalar", action="store_true", help="time the batched engine only")
+    a = ap.parse_args()
+    if a.runs < 1 or not 0 < a.duration <= 1e5:
+        print("bench_sweep: --runs must be >= 1 and --duration in (0, 1e5]", file=sys.stderr)
+        return 2
+    n, dur = a.runs, a.duration
+    kernel = a.kernel if a.kernel != "auto" else ("numba" if numba_kernel() is not None else "numpy")
+    probe = scenario(0, n, dur)
+    vehicles = len(probe.vehicle)
+    steps = round(dur / probe.clock.dt_s)
+    vsteps = n * vehicles * steps
+    print(f"{n} paper runs of {dur:g} s ({vehicles} vehicles, {steps} steps each: {vsteps:,} vehicle-steps)")
+
+    ctx = mp.get_context("forkserver")
+    scalar = None
+    if not a.skip_scalar:
+        t0 = time.perf_counter()
+        with ctx.Pool(2) as pool:
+            scalar = []
+            for k, tr in enumerate(pool.imap(_scalar, [(i, n, dur) for i in range(n)], chunksize=1)):
+                scalar.append(tr)
+                if (k + 1) % max(1, n // 10) == 0:
+                    print(f"  scalar: {k + 1}/{n} runs, {time.perf_counter() - t0:.1f} s", flush=True)
+        w_s = time.perf_counter() - t0
+        print(f"scalar engine, 2 processes: {w_s:.2f} s wall, {n / w_s:.2f} runs/s, "
+              f"{w_s / vsteps * 1e6:.3f} us per vehicle-step")
+
+    t0 = time.perf_counter()
+    if a.batched_processes == 1:
+        batched = _batched((0, n, n, dur, kernel))
+    else:
+        half = (n + 1) // 2
+        with ctx.Pool(2) as pool:
+            parts = pool.map(_batched, [(0, half, n, dur, kernel), (half, n, n, dur, kernel)])
+        batched = parts[0] + parts[1]
+    w_b = time.perf_counter() - t0
+    print(f"batched engine ({kernel} kernel, {a.batched_processes} process"
+          f"{'es' if a.batched_processes > 1 else ''}): {w_b:.2f} s wall, {n / w_b:.2f} runs/s, "
+          f"{w_b / vsteps * 1e6:.3f} us per vehicle-step")
+    if scalar is not None:
+        print(f"ratio: batched throughput = {w_s / w_b:.1f} x the scalar engine's on 2 processes "
+              f"(target >= 10 x; moonshot <= 1 us per vehicle-step)")
+        dg = max(float(np.nanmax(np.abs(s.gamma - b.gamma))) for s, b in zip(scalar, batched, strict=True))
+        dp = max(float(np.nanmax(np.abs(s.position_m - b.position_m)))
+                 for s, b in zip(scalar, batched, strict=True))
+        same = all(s.fates == b.fates and np.array_equal(s.e_norm_m, b.e_norm_m)
+                   for s, b in zip(scalar, batched, strict=True))
+        print(f"agreement: max |gamma| difference {dg:.3g}, max |position| difference {dp:.3g} m, "
+              f"fates and |e| {'identical' if same else 'DIFFERENT'} in every run")
+        if not (same and dg <= 1e-9 and dp <= 1e-9):
+            return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

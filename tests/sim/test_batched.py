@@ -1,0 +1,145 @@
+"""The batched engine (``fleet.batched``) against the scalar one (``fleet.trace.collect``):
+every run of a batch gives the trace its scalar run gives. gamma and positions within 1e-9
+at every nav instant (the arithmetic is the same, so in practice they are equal to the
+bit), the published |e| equal, every fate equal in content and order, the final gamma
+and the frame count equal. A run that diverges stops alone and says why."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from agents.vehicle import DivergedError
+from fleet.batched import run_batch, unsupported
+from fleet.trace import collect
+from shoal import scenario as sc
+from tests.conftest import PAPER
+
+try:
+    import numba  # noqa: F401
+    KERNELS = ["numpy", "numba"]
+except ImportError:        # the numpy kernel alone (numba is the optional shoal[fast] extra)
+    KERNELS = ["numpy"]
+DEFAULT = KERNELS[-1]
+
+
+def assert_same(scalar, batched) -> None:
+    assert batched.engine == "batched" and batched.error is None
+    assert batched.ids == scalar.ids and batched.hears == scalar.hears
+    np.testing.assert_array_equal(batched.t_ns, scalar.t_ns)
+    assert scalar.gamma.shape == batched.gamma.shape and not np.isnan(scalar.gamma[0]).any()
+    # (a nav instant off the step grid is nan in both: the scalar engine samples on the grid)
+    np.testing.assert_array_equal(np.isnan(batched.gamma), np.isnan(scalar.gamma))
+    np.testing.assert_array_equal(np.isnan(batched.position_m), np.isnan(scalar.position_m))
+    assert np.nanmax(np.abs(batched.gamma - scalar.gamma)) <= 1e-9
+    assert np.nanmax(np.abs(batched.position_m - scalar.position_m)) <= 1e-9
+    np.testing.assert_array_equal(batched.e_norm_m, scalar.e_norm_m)
+    assert batched.fates == scalar.fates
+    assert batched.frames_sent == scalar.frames_sent
+    assert batched.final_gamma.keys() == scalar.final_gamma.keys()
+    assert all(abs(batched.final_gamma[k] - v) <= 1e-9 for k, v in scalar.final_gamma.items())
+    assert batched.duration_s == scalar.duration_s
+
+
+def test_the_paper_over_1000_s_is_the_scalar_run():
+    scn = sc.load(PAPER)
+    scalar = collect(scn)
+    [batched] = run_batch([scn], kernel=DEFAULT)
+    assert_same(scalar, batched)
+    assert len(scalar.fates) == 8000 and {f[6] for f in scalar.fates} == {None, "outage"}
+
+
+def _four_all_to_all(raw: dict) -> dict:
+    """Four vehicles each hearing the three others (sums of three terms: the order counts),
+    two on lines, two on the helix."""
+    raw["paths"]["east"] = {"kind": "line", "origin_m": [0.0, 30.0, 0.0], "direction": [0.15, 0.0, 0.0]}
+    raw["vehicle"].append({"id": "auv4", "path": "east", "start_position_m": [2.0, 25.0, 0.0],
+                           "gamma0": 60.0, "hears": []})
+    raw["vehicle"][0]["path"] = "east"
+    raw["vehicle"][0]["path_offset_m"] = [0.0, 5.0, 0.0]
+    ids = [v["id"] for v in raw["vehicle"]]
+    for v in raw["vehicle"]:
+        v["hears"] = [i for i in ids if i != v["id"]]
+    return raw
+
+
+def _mixed(paper_raw) -> list[sc.Scenario]:
+    base = ["clock.duration_s=40"]
+    four = _four_all_to_all(copy.deepcopy(paper_raw))
+    return [
+        sc.from_raw(paper_raw, [*base, "coordination.law=eq6", "channel.latency_s=0", "seed=3"]),
+        sc.from_raw(paper_raw, [*base, "coordination.law=stamped", "channel.latency_s=0.37",
+                                "channel.propagation=true", "coordination.broadcast_jitter_s=0.3",
+                                "channel.bernoulli.p=0.3", "seed=4"]),
+        sc.from_raw(paper_raw, [*base, "channel.outage.down_fraction=0", "channel.latency_s=1.0",
+                                "channel.burst={p_gb_per_s=0.2, p_bg_per_s=0.5, loss_good=0.05}",
+                                "vehicle.auv1.broadcast_offset_s=0.1", "coordination.k=0.3"]),
+        sc.from_raw(paper_raw, [*base, "clock.duration_s=23.4", "clock.dt_s=0.1", "clock.nav_rate_hz=3",
+                                'channel.outage_windows=[{start_s=5.0, end_s=15.0, links=[["auv2","auv1"]]}]',
+                                'channel.outage.links=[["auv1","auv2"],["auv3","auv2"]]',
+                                "coordination.stale_after_s=20", "channel.latency_s=0.5"]),
+        sc.from_raw(four, [*base, "channel.latency_s=0.2", "channel.propagation=true",
+                           "channel.max_range_m=30", "coordination.broadcast_jitter_s=0.4",
+                           "channel.bernoulli.p=0.2",
+                           "coordination.law=stamped", "seed=9"]),
+        sc.from_raw(four, [*base, "clock.duration_s=31", "channel.outage.period_s=3.0",
+                           "channel.outage.phase_s=1.2", "coordination.law=remark6"]),
+    ]
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_a_batch_mixing_laws_channels_paths_and_clocks_gives_each_run_its_scalar_trace(paper_raw, kernel):
+    scns = _mixed(paper_raw)
+    batched = run_batch(scns, kernel=kernel)
+    assert len(batched) == len(scns)
+    reasons = set()
+    for scn, tr in zip(scns, batched, strict=True):
+        scalar = collect(scn)
+        assert_same(scalar, tr)
+        reasons |= {f[6] for f in scalar.fates}
+    # the batch exercised every drop the batched engine decides, and deliveries
+    assert reasons == {None, "outage", "bernoulli", "burst", "out_of_range"}
+    assert len({tr.wall_s for tr in batched}) == 1 and batched[0].wall_s > 0
+
+
+@pytest.mark.parametrize("override, key", [
+    ("channel.snr={}", "channel.snr"),
+    ("channel.collisions=drop", "channel.collisions"),
+    ("channel.half_duplex=true", "channel.half_duplex"),
+    ("channel.mac.kind=tdma", "channel.mac.kind"),
+    ("channel.modem=micromodem-fsk", "channel.modem"),
+    ('paths.helix={kind="waypoints", points_m=[[0.0, 0.0, 0.0], [100.0, 0.0, 0.0]]}', "paths.helix"),
+])
+def test_what_the_batched_engine_does_not_run_is_named(paper_raw, override, key):
+    assert unsupported(sc.from_raw(paper_raw)) is None
+    scn = sc.from_raw(paper_raw, [override, "clock.duration_s=10"])
+    why = unsupported(scn)
+    assert why is not None and why.startswith(key + ":") and "\n" not in why
+    with pytest.raises(ValueError, match=key.replace(".", r"\.")):
+        run_batch([sc.from_raw(paper_raw, ["clock.duration_s=10"]), scn])
+
+
+def test_mackenzie_sound_speed_is_scalar_only_with_propagation(paper_raw):
+    on = sc.from_raw(paper_raw, ["channel.propagation=true", "channel.sound_speed.model=mackenzie"])
+    off = sc.from_raw(paper_raw, ["channel.sound_speed.model=mackenzie"])
+    assert unsupported(on).startswith("channel.sound_speed.model:")
+    assert unsupported(off) is None
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_a_diverging_run_stops_alone_and_says_why(paper_raw, kernel):
+    base = ["clock.duration_s=20"]
+    scns = [sc.from_raw(paper_raw, [*base, "seed=1"]),
+            # a vehicle of 1 g surging with 10 N: RK4 at dt 0.05 s cannot hold it
+            sc.from_raw(paper_raw, [*base, "vehicle.auv2.params.m11=0.001"]),
+            sc.from_raw(paper_raw, [*base, "seed=2", "coordination.law=eq6"])]
+    good0, bad, good2 = run_batch(scns, kernel=kernel)
+    with pytest.raises(DivergedError) as err:
+        collect(scns[1])
+    assert bad.error == str(err.value)
+    assert bad.error.startswith("auv2 diverged at t = 0.05 s: |v| [m/s] = ")
+    assert bad.final_gamma == {} and not np.isnan(bad.gamma[0]).any() and np.isnan(bad.gamma[1:]).all()
+    assert_same(collect(scns[0]), good0)
+    assert_same(collect(scns[2]), good2)
