@@ -1,7 +1,7 @@
 """The batched engine's vehicle kernel compiled with numba (the optional ``shoal[fast]`` extra).
 
 The same scalar code as ``fleet.batched``'s numpy kernel, compiled: ``agents.dynamics.rhs``,
-``_axpy``, ``rk4_step``, ``normalise``, ``agents.control.path_following`` and
+``_axpy``, ``normalise``, ``agents.control.path_following`` and
 ``shoal.paths.Helix.eval`` / ``Line.eval`` are the scalar engine's own functions (copies of
 their bytecode whose callees are compiled too), looped over the lanes. numba compiles
 without fast-math (no reassociation, no fused multiply-add) and its ``math.sqrt``,
@@ -9,24 +9,45 @@ without fast-math (no reassociation, no fused multiply-add) and its ``math.sqrt`
 its order (tests/sim/test_batched.py holds both kernels to the scalar engine).
 
 Only ``Vehicle._check``, ``Coordinator.rate`` and ``Model.clip``, whose scalar forms raise
-or loop over a dict, are written again here, term by term.
+or loop over a dict, and ``rk4_step`` (see there) are written again here, term by term.
+
+Compiling takes ~3 s of CPU; the machine code is cached on disk (``$SHOAL_NUMBA_CACHE``,
+default ``~/.cache/shoal/numba``) in a folder named by a hash of every source it was
+compiled from and of numba's and numpy's versions. (numba's own cache is invalidated by
+the file of each function alone, not by the files of what it calls: a changed
+``agents/dynamics.py`` would leave this kernel's cached copy stale. A folder per hash
+cannot be stale.)
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 import types
 from collections import namedtuple
+from pathlib import Path
 
 import numba
 import numpy as np
 from numba.np.unsafe.ndarray import to_fixed_tuple
 
-from agents import control, dynamics
+from agents import control, dynamics, vehicle
 from agents.vehicle import LIMITS
 from shoal import paths as shoal_paths
 
-_jit = numba.njit(cache=False, fastmath=False, error_model="numpy")
+
+def _cache_dir() -> Path:
+    h = hashlib.sha256(f"{numba.__version__} {np.__version__}".encode())
+    for mod in (dynamics, control, vehicle, shoal_paths):
+        h.update(Path(mod.__file__).read_bytes())
+    h.update(Path(__file__).read_bytes())
+    root = os.environ.get("SHOAL_NUMBA_CACHE") or Path.home() / ".cache" / "shoal" / "numba"
+    return Path(root) / h.hexdigest()[:16]
+
+
+numba.config.CACHE_DIR = str(_cache_dir())      # read when each function below is decorated
+_jit = numba.njit(cache=True, fastmath=False, error_model="numpy")
 
 
 def _compiled(fn, **callees):
@@ -37,7 +58,21 @@ def _compiled(fn, **callees):
 
 _rhs = _compiled(dynamics.rhs)
 _axpy = _compiled(dynamics._axpy)
-_rk4_step = _compiled(dynamics.rk4_step, _axpy=_axpy)
+
+
+@_jit
+def _rk4_step(x, u, P, dt):
+    """``dynamics.rk4_step(rhs, ...)`` line for line (passing ``rhs`` as a value, as the scalar
+    signature does, makes numba refuse to cache the kernel)."""
+    h2 = 0.5 * dt
+    k1 = _rhs(x, u, P)
+    k2 = _rhs(_axpy(x, h2, k1), u, P)
+    k3 = _rhs(_axpy(x, h2, k2), u, P)
+    k4 = _rhs(_axpy(x, dt, k3), u, P)
+    slope = _axpy(_axpy(_axpy(k1, 2.0, k2), 2.0, k3), 1.0, k4)
+    return _axpy(x, dt / 6.0, slope)
+
+
 _normalise = _compiled(dynamics.normalise)
 _rotation = _compiled(dynamics.rotation)
 _hydro = _compiled(dynamics.hydro)
@@ -112,7 +147,7 @@ def step_lanes(X, gamma, t, C, P, same_model, gains, lim, path, line, vL, vLd, l
         tau = (min(max(tau_raw[0], lim[0, i]), lim[1, i]),
                min(max(tau_raw[1], -lim[2, i]), lim[2, i]),
                min(max(tau_raw[2], -lim[3, i]), lim[3, i]))
-        y = _normalise(_rk4_step(_rhs, x, tau, Ci, dt_s[i]))
+        y = _normalise(_rk4_step(x, tau, Ci, dt_s[i]))
         for a in range(13):
             X_out[a, i] = y[a]
         gamma_out[i] = g + v_r * dt_s[i]
