@@ -44,13 +44,19 @@ def scenario(i: int, n: int, duration: float) -> sc.Scenario:
 
 
 def _scalar(args):
+    """One scalar run, and the CPU time it took (the load of others on the machine counts
+    in wall time, not in CPU time)."""
     i, n, duration = args
-    return collect(scenario(i, n, duration))
+    c0 = time.process_time()
+    tr = collect(scenario(i, n, duration))
+    return tr, time.process_time() - c0
 
 
 def _batched(args):
     lo, hi, n, duration, kernel = args
-    return run_batch([scenario(i, n, duration) for i in range(lo, hi)], kernel=kernel)
+    c0 = time.process_time()
+    traces = run_batch([scenario(i, n, duration) for i in range(lo, hi)], kernel=kernel)
+    return traces, time.process_time() - c0
 
 
 def main() -> int:
@@ -79,31 +85,38 @@ def main() -> int:
     scalar = None
     if not a.skip_scalar:
         t0 = time.perf_counter()
+        cpu_s = 0.0
         with ctx.Pool(2) as pool:
             scalar = []
-            for k, tr in enumerate(pool.imap(_scalar, [(i, n, dur) for i in range(n)], chunksize=1)):
+            for k, (tr, cpu) in enumerate(pool.imap(_scalar, [(i, n, dur) for i in range(n)], chunksize=1)):
                 scalar.append(tr)
+                cpu_s += cpu
                 if (k + 1) % max(1, n // 10) == 0:
                     print(f"  scalar: {k + 1}/{n} runs, {time.perf_counter() - t0:.1f} s", flush=True)
         w_s = time.perf_counter() - t0
         print(f"scalar engine, 2 processes: {w_s:.2f} s wall, {n / w_s:.2f} runs/s, "
-              f"{w_s / vsteps * 1e6:.3f} us per vehicle-step")
+              f"{w_s / vsteps * 1e6:.3f} us per vehicle-step; CPU {cpu_s:.2f} s, "
+              f"{cpu_s / vsteps * 1e6:.3f} us per vehicle-step on one core")
 
     t0 = time.perf_counter()
     if a.batched_processes == 1:
-        batched = _batched((0, n, n, dur, kernel))
+        batched, cpu_b = _batched((0, n, n, dur, kernel))
     else:
         half = (n + 1) // 2
         with ctx.Pool(2) as pool:
             parts = pool.map(_batched, [(0, half, n, dur, kernel), (half, n, n, dur, kernel)])
-        batched = parts[0] + parts[1]
+        batched, cpu_b = parts[0][0] + parts[1][0], parts[0][1] + parts[1][1]
     w_b = time.perf_counter() - t0
     print(f"batched engine ({kernel} kernel, {a.batched_processes} process"
           f"{'es' if a.batched_processes > 1 else ''}): {w_b:.2f} s wall, {n / w_b:.2f} runs/s, "
-          f"{w_b / vsteps * 1e6:.3f} us per vehicle-step")
+          f"{w_b / vsteps * 1e6:.3f} us per vehicle-step; CPU {cpu_b:.2f} s, "
+          f"{cpu_b / vsteps * 1e6:.3f} us per vehicle-step on one core")
     if scalar is not None:
-        print(f"ratio: batched throughput = {w_s / w_b:.1f} x the scalar engine's on 2 processes "
-              f"(target >= 10 x; moonshot <= 1 us per vehicle-step)")
+        # on an idle machine each engine's wall time is its CPU time over the processes it runs
+        idle = (cpu_s / 2) / (cpu_b / a.batched_processes)
+        print(f"ratio: batched throughput = {w_s / w_b:.1f} x the scalar engine's on 2 processes, by wall "
+              f"time; {idle:.1f} x by CPU time (what an idle machine gives; target >= 10 x, moonshot "
+              f"<= 1 us per vehicle-step)")
         dg = max(float(np.nanmax(np.abs(s.gamma - b.gamma))) for s, b in zip(scalar, batched, strict=True))
         dp = max(float(np.nanmax(np.abs(s.position_m - b.position_m)))
                  for s, b in zip(scalar, batched, strict=True))
