@@ -35,6 +35,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_view.py
 	$(PY) bench/bench_recorder_memory.py
 	$(PY) bench/bench_secure.py
+	$(PY) bench/bench_sweep.py
 
 # --- the fleet in containers (docker-compose.yml) -------------------------------------
 # Where no registry is reachable (this project's CI) the base image is built locally
