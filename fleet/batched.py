@@ -43,7 +43,7 @@ from shoal import paths as shoal_paths
 from shoal import scenario as sc
 from shoal.clock import s_to_ns
 from shoal.frame import FRAME_BYTES
-from shoal.rng import name_key, stream_base
+from shoal.rng import name_key, stream_base, uniform2_at
 
 # -- the scalar code, run on arrays -----------------------------------------------------
 _np_math = types.SimpleNamespace(sqrt=np.sqrt, cos=np.cos, sin=np.sin)
@@ -61,9 +61,6 @@ _helix_eval = _on_arrays(shoal_paths.Helix.eval)
 _line_eval = shoal_paths.Line.eval
 _rhs, _rk4_step = dynamics.rhs, dynamics.rk4_step
 
-_M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
-
-
 def _uniform_at(base: np.ndarray, counter: np.ndarray) -> np.ndarray:
     """``shoal.rng.uniform_at`` on uint64 arrays (numpy's uint64 arithmetic wraps as & M64)."""
     with np.errstate(over="ignore"):
@@ -72,12 +69,6 @@ def _uniform_at(base: np.ndarray, counter: np.ndarray) -> np.ndarray:
         z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
         z = z ^ (z >> np.uint64(31))
     return (z >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
-
-
-def _uniform2_at(base: int, counter: int) -> tuple[float, float]:
-    from shoal.rng import uniform2_at
-
-    return uniform2_at(base, counter)
 
 
 # -- what is supported -------------------------------------------------------------------
@@ -99,8 +90,7 @@ def unsupported(scn: sc.Scenario) -> str | None:
         return f"channel.mac.kind: {ch.mac.kind} is scalar-only"
     if ch.modem.airtime_s(FRAME_BYTES) != 0.0 or ch.modem.max_frame_bytes < FRAME_BYTES:
         return f"channel.modem: {ch.modem.preset!r} has time on air or a short frame; scalar-only"
-    needs_range = ch.propagation or ch.max_range_m is not None
-    if needs_range and ch.sound_speed.model != "constant" and ch.propagation:
+    if ch.propagation and ch.sound_speed.model != "constant":
         return f"channel.sound_speed.model: {ch.sound_speed.model!r} is scalar-only (constant is batched)"
     return None
 
@@ -119,25 +109,16 @@ def _col(values, dtype=np.float64) -> np.ndarray:
     return np.asarray(values, dtype=dtype)
 
 
-def _flat(a: np.ndarray) -> np.ndarray:
-    """A per-lane row as the operand of the vehicle's arithmetic. It stays an array even when
-    every lane has the same value: numpy multiplies two arrays of 600 in 0.52 us, a Python
-    float by one in 1.15 us (measured)."""
-    return a
-
-
 @dataclass
 class _Run:
     scn: sc.Scenario
     ids: tuple[str, ...]
     first: int                 # its first lane's global id
     n_steps: int
-    end_ns: int
     dt_ns: int
     nav_ns: int
     rows: int
     base: int                  # where its nav rows start in the batch's flat buffers
-    frames_sent: int = 0
     steps: int = 0
     error: str | None = None
     final_gamma: dict | None = None
@@ -174,7 +155,7 @@ class _Batch:
             end_ns = s_to_ns(scn.clock.duration_s) // dt_ns * dt_ns
             rows = -(-end_ns // nav_ns)
             V = len(ids)
-            self.runs.append(_Run(scn, ids, len(vehicles), -(-end_ns // dt_ns), end_ns, dt_ns, nav_ns, rows,
+            self.runs.append(_Run(scn, ids, len(vehicles), -(-end_ns // dt_ns), dt_ns, nav_ns, rows,
                                   base))
             base += rows * V
             for j, cfg in enumerate(scn.vehicle):
@@ -236,9 +217,6 @@ class _Batch:
         L.path = _col(prm).T.copy()                                   # (10, G)
         # neighbours: slot j of a lane is its j-th entry of hears
         L.nb_has = np.zeros((D, G), bool)
-        L.nb_valid = np.zeros((D, G), bool)
-        for g, s in enumerate(lane_slots):
-            L.nb_valid[: len(s), g] = True
         L.nb_g = np.zeros((D, G))
         L.nb_stamp = np.zeros((D, G), np.int64)
         L.nb_rx = np.zeros((D, G), np.int64)
@@ -336,18 +314,18 @@ class _Batch:
         L = self.L
         self.pos_of[:] = -1
         self.pos_of[L.gid] = np.arange(L.gid.size)
-        self.Ct = tuple(_flat(row) for row in L.C)
-        P = tuple(_flat(row) for row in L.P)
-        g = [_flat(row) for row in L.gains]
+        self.Ct = tuple(L.C)
+        P = tuple(L.P)
+        g = list(L.gains)
         self.G_ns = types.SimpleNamespace(d=g[0], ell=g[1], k=g[2], k2=(g[3], g[4], g[5]))
         self.model_ns = types.SimpleNamespace(packed=P)
-        pr = [_flat(row) for row in L.path]
+        pr = list(L.path)
         self.helix_ns = types.SimpleNamespace(r=pr[0], w=pr[1], phi=pr[2], c2=pr[3], o=(pr[4], pr[5], pr[6]))
         self.line_ns = types.SimpleNamespace(o=(pr[4], pr[5], pr[6]), d=(pr[7], pr[8], pr[9]))
         self.all_line = bool(L.line.all()) if L.line.size else False
         self.any_line = bool(L.line.any())
-        self.vL, self.vLd = _flat(L.vL), _flat(L.vLd)
-        self.dt_s = _flat(L.dt_s)
+        self.vL, self.vLd = L.vL, L.vLd
+        self.dt_s = L.dt_s
         self.arange = np.arange(L.gid.size)
         same = lambda a: bool(np.all(a.view(np.int64) == a[:, :1].view(np.int64)))  # noqa: E731  (bitwise: -0.0 too)
         self.same_model = bool(L.gid.size) and same(L.C) and same(L.P)
@@ -574,7 +552,7 @@ class _Batch:
         """``netem.loss.burst_loss`` for one link (its chain advances in the link's frame order)."""
         from netem import physics
 
-        u, u_loss = _uniform2_at(self.k_burst_base[link], seq)
+        u, u_loss = uniform2_at(self.k_burst_base[link], seq)
         if self.k_bad[link] is None:
             bad = u < b.p_gb_per_s / (b.p_gb_per_s + b.p_bg_per_s)
         else:

@@ -25,7 +25,9 @@ except ImportError:        # the numpy kernel alone (numba is the optional shoal
 DEFAULT = KERNELS[-1]
 
 
-def assert_same(scalar, batched) -> None:
+def assert_same(scalar, batched, exact: bool = False) -> None:
+    """``exact``: to the bit (numba's kernel calls libm as the scalar engine does; numpy's
+    sin and cos are libm's on this machine too, but need not be everywhere)."""
     assert batched.engine == "batched" and batched.error is None
     assert batched.ids == scalar.ids and batched.hears == scalar.hears
     np.testing.assert_array_equal(batched.t_ns, scalar.t_ns)
@@ -41,27 +43,35 @@ def assert_same(scalar, batched) -> None:
     assert batched.final_gamma.keys() == scalar.final_gamma.keys()
     assert all(abs(batched.final_gamma[k] - v) <= 1e-9 for k, v in scalar.final_gamma.items())
     assert batched.duration_s == scalar.duration_s
+    if exact:
+        np.testing.assert_array_equal(batched.gamma, scalar.gamma)
+        np.testing.assert_array_equal(batched.position_m, scalar.position_m)
+        assert batched.final_gamma == scalar.final_gamma
 
 
 def test_the_paper_over_1000_s_is_the_scalar_run():
     scn = sc.load(PAPER)
     scalar = collect(scn)
     [batched] = run_batch([scn], kernel=DEFAULT)
-    assert_same(scalar, batched)
+    assert_same(scalar, batched, exact=DEFAULT == "numba")
     assert len(scalar.fates) == 8000 and {f[6] for f in scalar.fates} == {None, "outage"}
 
 
 def _four_all_to_all(raw: dict) -> dict:
-    """Four vehicles each hearing the three others (sums of three terms: the order counts),
-    two on lines, two on the helix."""
+    """Four vehicles each hearing the three others, listed against id order (the scalar sums
+    its neighbours in the order it first heard them, not as listed: with three terms the
+    order can change the last bit, when the gammas span binades: differences of gammas
+    within one binade are multiples of its ulp and sum exactly), two on lines, two on the
+    helix."""
     raw["paths"]["east"] = {"kind": "line", "origin_m": [0.0, 30.0, 0.0], "direction": [0.15, 0.0, 0.0]}
     raw["vehicle"].append({"id": "auv4", "path": "east", "start_position_m": [2.0, 25.0, 0.0],
-                           "gamma0": 60.0, "hears": []})
+                           "gamma0": 20.0, "hears": []})
+    raw["vehicle"][0]["gamma0"] = 140.0
     raw["vehicle"][0]["path"] = "east"
     raw["vehicle"][0]["path_offset_m"] = [0.0, 5.0, 0.0]
     ids = [v["id"] for v in raw["vehicle"]]
     for v in raw["vehicle"]:
-        v["hears"] = [i for i in ids if i != v["id"]]
+        v["hears"] = [i for i in reversed(ids) if i != v["id"]]
     return raw
 
 
@@ -97,7 +107,7 @@ def test_a_batch_mixing_laws_channels_paths_and_clocks_gives_each_run_its_scalar
     reasons = set()
     for scn, tr in zip(scns, batched, strict=True):
         scalar = collect(scn)
-        assert_same(scalar, tr)
+        assert_same(scalar, tr, exact=kernel == "numba")
         reasons |= {f[6] for f in scalar.fates}
     # the batch exercised every drop the batched engine decides, and deliveries
     assert reasons == {None, "outage", "bernoulli", "burst", "out_of_range"}
