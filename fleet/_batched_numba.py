@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import tempfile
 import types
 from collections import namedtuple
 from pathlib import Path
@@ -37,17 +38,27 @@ from agents.vehicle import LIMITS
 from shoal import paths as shoal_paths
 
 
-def _cache_dir() -> Path:
+def _cache_dir() -> Path | None:
     h = hashlib.sha256(f"{numba.__version__} {np.__version__}".encode())
     for mod in (dynamics, control, vehicle, shoal_paths):
         h.update(Path(mod.__file__).read_bytes())
     h.update(Path(__file__).read_bytes())
+    name = h.hexdigest()[:16]
     root = os.environ.get("SHOAL_NUMBA_CACHE") or Path.home() / ".cache" / "shoal" / "numba"
-    return Path(root) / h.hexdigest()[:16]
+    for where in (Path(root) / name, Path(tempfile.gettempdir()) / f"shoal-numba-{name}"):
+        try:                       # a home that cannot be written: the temporary folder
+            where.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=where):
+                return where
+        except OSError:
+            continue
+    return None
 
 
-numba.config.CACHE_DIR = str(_cache_dir())      # read when each function below is decorated
-_jit = numba.njit(cache=True, fastmath=False, error_model="numpy")
+_CACHE = _cache_dir()
+if _CACHE is not None:
+    numba.config.CACHE_DIR = str(_CACHE)     # read when each function below is decorated
+_jit = numba.njit(cache=_CACHE is not None, fastmath=False, error_model="numpy")
 
 
 def _compiled(fn, **callees):

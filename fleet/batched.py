@@ -200,7 +200,7 @@ class _Batch:
         L.obase = _col([self.runs[r].base + c for r, c in zip(lane_run, lane_col, strict=True)], np.int64)
         L.ostride = _col([len(self.runs[r].ids) for r in lane_run], np.int64)
         self.o_gamma = np.full(base, np.nan)
-        self.o_pos = np.full((3, base), np.nan)
+        self.o_pos = np.full((base, 3), np.nan)
         self.o_enorm = np.full(base, np.nan)
         L.navpos = np.full((3, G), np.nan)                            # netem's view: the latest nav
         # paths: helix (r, w, phi, c2, o) or line (o, d)
@@ -426,7 +426,7 @@ class _Batch:
         lanes = np.flatnonzero(rec)
         at = L.obase[lanes] + t[lanes] // L.nav_ns[lanes] * L.ostride[lanes]
         self.o_gamma[at] = L.gamma[lanes]
-        self.o_pos[:, at] = L.x[:3, lanes]
+        self.o_pos[at] = L.x[:3, lanes].T
 
     def _rate(self, t, gamma):
         """``Coordinator.rate`` on every lane: the active neighbours' terms summed in the
@@ -670,7 +670,7 @@ class _Batch:
                 dt_s=scn.clock.dt_s, duration_s=run.steps * run.dt_ns * 1e-9,
                 t_ns=np.arange(run.rows, dtype=np.int64) * run.nav_ns,
                 gamma=self.o_gamma[seg].reshape(run.rows, V),
-                position_m=self.o_pos[:, seg].T.reshape(run.rows, V, 3).copy(),
+                position_m=self.o_pos[seg].reshape(run.rows, V, 3),
                 e_norm_m=self.o_enorm[seg].reshape(run.rows, V), fates=per_run[r],
                 final_gamma=run.final_gamma or {},
                 frames_sent=int(self.r_frames[r]), wall_s=share, engine="batched", error=run.error,
@@ -686,6 +686,8 @@ def run_batch(scns: list[sc.Scenario], *, kernel: str = "auto") -> list[Trace]:
     the batched engine does not run (``unsupported``). ``kernel``: the vehicle arithmetic
     compiled with numba (``shoal[fast]``; "auto" when it is installed) or as numpy array
     operations; both give the same doubles."""
+    if not scns:
+        return []
     for i, scn in enumerate(scns):
         why = unsupported(scn)
         if why is not None:
