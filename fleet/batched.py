@@ -371,8 +371,9 @@ class _Batch:
                 tau = (np.minimum(np.maximum(tau_raw[0], lm[0]), lm[1]),
                        np.minimum(np.maximum(tau_raw[1], -lm[2]), lm[2]),
                        np.minimum(np.maximum(tau_raw[2], -lm[3]), lm[3]))
-                x_new = np.array(_normalise(_rk4_step(_rhs, x, tau, self.Ct, self.dt_s)))
-                g_new = gamma + v_r * self.dt_s
+                with np.errstate(all="ignore"):     # a lane blowing up: caught at the next check
+                    x_new = np.array(_normalise(_rk4_step(_rhs, x, tau, self.Ct, self.dt_s)))
+                    g_new = gamma + v_r * self.dt_s
             nav = t >= L.next_nav
             if nav.any():
                 self._nav(nav, t, x, e)
