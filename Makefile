@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[dev,view,foxglove,cluster,bellhop]'
+	$(PY) -m pip install --quiet -e '.[dev,view,foxglove,cluster,bellhop,fast]'
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -35,6 +35,7 @@ bench: $(STAMP)
 	$(PY) bench/bench_view.py
 	$(PY) bench/bench_recorder_memory.py
 	$(PY) bench/bench_secure.py
+	$(PY) bench/bench_sweep.py
 
 # --- the fleet in containers (docker-compose.yml) -------------------------------------
 # Where no registry is reachable (this project's CI) the base image is built locally
