@@ -14,8 +14,7 @@ from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from fleet.common import InputError, MissingExtra
-from fleet.sweep.engines import UnitContext, run_unit
-from fleet.sweep.grid import RunSpec
+from fleet.sweep.engines import Unit, UnitContext, run_unit
 
 
 def default_workers() -> int:
@@ -43,13 +42,16 @@ class Local:
     def __exit__(self, *exc) -> None:
         pass
 
-    def map(self, units: list[list[RunSpec]], ctx: UnitContext) -> Iterator[list[dict]]:
+    def map(self, units: list[Unit], ctx: UnitContext) -> Iterator[list[dict]]:
         if self.workers <= 1 or len(units) <= 1:
             for unit in units:
                 yield run_unit(unit, ctx)
             return
         mp = multiprocessing.get_context("forkserver")
-        mp.set_forkserver_preload(["fleet.sweep.engines"])
+        preload = ["fleet.sweep.engines"]
+        if any(u.engine == "batched" for u in units):      # numba's module too, when installed
+            preload += ["fleet.batched", "fleet._batched_numba"]
+        mp.set_forkserver_preload(preload)
         pool = ProcessPoolExecutor(min(self.workers, len(units)), mp_context=mp, initializer=_ignore_sigint)
         try:
             futures = [pool.submit(run_unit, unit, ctx) for unit in units]
@@ -72,6 +74,7 @@ class Dask:
     def __init__(self, address: str, timeout_s: float = 10.0) -> None:
         self.address, self.timeout_s = address, timeout_s
         self.client = None
+        self.workers = 1
         self.name = f"dask scheduler {address}"
 
     def __enter__(self) -> Dask:
@@ -86,6 +89,7 @@ class Dask:
             raise InputError(f"--scheduler {self.address}: cannot reach the Dask scheduler "
                              f"within {self.timeout_s:g} s ({type(exc).__name__}: {exc})") from None
         workers = len(self.client.scheduler_info().get("workers", {}))
+        self.workers = max(1, sum(self.client.nthreads().values()))      # units it runs at once
         self.name += f" ({workers} worker{'s' if workers != 1 else ''})"
         return self
 
@@ -93,7 +97,7 @@ class Dask:
         if self.client is not None:
             self.client.close()
 
-    def map(self, units: list[list[RunSpec]], ctx: UnitContext) -> Iterator[list[dict]]:
+    def map(self, units: list[Unit], ctx: UnitContext) -> Iterator[list[dict]]:
         from distributed import as_completed as dask_completed
 
         futures = self.client.map(run_unit, units, ctx=ctx, pure=False)

@@ -1,23 +1,37 @@
 """Engines and the unit of work.
 
 An engine runs a list of scenarios and returns their traces: ``list[Scenario] ->
-list[Trace]``. A backend (``fleet.sweep.backends``) hands each worker a *unit*, a list of
-runs, and the worker calls ``run_unit``: it builds the scenarios, calls the engine, and
-returns one row of metrics per run. A unit the engine raises on is run again one scenario
-at a time, so one bad run costs only its own row (``status`` = the error).
+list[Trace]``. A backend (``fleet.sweep.backends``) hands each worker a *unit*, an engine's
+name and a list of runs, and the worker calls ``run_unit``: it builds the scenarios, calls
+the engine, and returns one row of metrics per run. A unit the engine raises on is run again
+one scenario at a time, so one bad run costs only its own row (``status`` = the error).
 
-Only the scalar engine is here (a loop over ``fleet.trace.collect``). The batched engine
-(``fleet.batched.run_batch``, which returns the same ``Trace`` objects) plugs into
-``ENGINES`` with the unit size it wants: nothing else changes.
+Two engines (``ENGINES``):
+
+- ``scalar``: a loop over ``fleet.trace.collect``, the in-process ``shoal sim``; one run
+  per unit, which balances the load best;
+- ``batched``: ``fleet.batched.run_batch``, the vehicles of many runs stepped at once; its
+  runs are split into as few units as keep every worker busy (``batched_units``). A run
+  that diverges in a batch comes back as a trace with ``error`` set: its row's status is
+  the text the scalar engine's ``DivergedError`` gives (``stopped_text``), the same.
+
+Both return the same ``Trace`` values (tests/sim/test_batched.py), so a row does not
+depend on the engine that ran it, ``wall_s`` aside (a batched run's is the batch's wall
+time shared among its runs).
 """
 
 from __future__ import annotations
 
+import bisect
+import itertools
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
+from agents.vehicle import DivergedError
 from fleet.sweep.grid import RunSpec
 from fleet.sweep.metrics import METRICS, metrics
 from fleet.trace import Trace, collect
@@ -31,11 +45,75 @@ def scalar(scenarios: list[sc.Scenario]) -> list[Trace]:
     return [collect(scn) for scn in scenarios]
 
 
-# name -> (engine, runs per unit). Units of one run balance the load best for the scalar
-# engine; a batched engine wants many runs per unit.
-ENGINES: dict[str, tuple[Engine, int]] = {
-    "scalar": (scalar, 1),
+def batched(scenarios: list[sc.Scenario]) -> list[Trace]:
+    """The batched engine: every scenario stepped together (numba's kernel when installed)."""
+    from fleet.batched import run_batch
+
+    return run_batch(scenarios)
+
+
+# name -> the engine. The scalar engine's unit is one run; the batched engine's, many
+# (``batched_units``).
+ENGINES: dict[str, Engine] = {
+    "scalar": scalar,
+    "batched": batched,
 }
+
+# The batched engine's units. A step of a batch costs a fixed part (numba's kernel ~25 us,
+# numpy's ~0.5 ms, whatever the lanes) plus ~0.4 us per vehicle (numba), so a unit wants
+# many runs; measured on this 2-core machine (README "Sweeps"), a batch split over two
+# processes pays only past a few seconds of work each (a process starts and loads the
+# compiled kernel in ~0.5 s); and a unit keeps its traces in memory until their metrics
+# are taken (40 bytes per vehicle per nav sample), so a unit is capped.
+SPLIT_VEHICLE_STEPS = 4_000_000     # work a unit must have before the batch is split further
+MAX_UNIT_SAMPLES = 2_000_000        # vehicles x nav samples per unit (~80 MB of traces)
+NUMPY_MIN_LANES = 64                # numpy's kernel beats the scalar engine from ~20 vehicles
+
+
+@dataclass(frozen=True)
+class Unit:
+    """What one worker runs: ``runs`` on the engine ``engine``."""
+
+    engine: str
+    runs: tuple[RunSpec, ...]
+
+
+class Cost(NamedTuple):
+    """One run's size: what its unit's time and memory grow with."""
+
+    vehicle_steps: int
+    samples: int           # vehicles x nav samples (its trace's arrays)
+    vehicles: int
+
+
+def run_cost(scn: sc.Scenario) -> Cost:
+    steps = max(1, round(scn.clock.duration_s / scn.clock.dt_s))
+    rows = max(1, math.ceil(scn.clock.duration_s * scn.clock.nav_rate_hz))
+    return Cost(len(scn.vehicle) * steps, len(scn.vehicle) * rows, len(scn.vehicle))
+
+
+def batched_units(runs: list[RunSpec], costs: list[Cost], workers: int, min_lanes: int = 1) -> list[Unit]:
+    """The batched runs in grid order as units of contiguous runs of about equal work: one
+    per worker when each then has at least ``SPLIT_VEHICLE_STEPS`` of work (else fewer),
+    more when a unit would hold more than ``MAX_UNIT_SAMPLES`` (then a multiple of the
+    workers, so that they finish together); never so many that a unit has fewer than
+    ``min_lanes`` vehicles (numpy's kernel: ``NUMPY_MIN_LANES``)."""
+    if not runs:
+        return []
+    work = [c.vehicle_steps for c in costs]
+    total = sum(work)
+    k = max(1, min(workers, total // SPLIT_VEHICLE_STEPS))
+    k_mem = math.ceil(sum(c.samples for c in costs) / MAX_UNIT_SAMPLES)
+    if k_mem > k:
+        k = math.ceil(k_mem / workers) * workers
+    k = max(1, min(k, len(runs), sum(c.vehicles for c in costs) // max(1, min_lanes)))
+    cum = list(itertools.accumulate(work))
+    cuts = [0]
+    for j in range(1, k):
+        end = bisect.bisect_left(cum, total * j / k) + 1     # this unit ends after that run
+        cuts.append(min(max(end, cuts[-1] + 1), len(runs) - (k - j)))
+    cuts.append(len(runs))
+    return [Unit("batched", tuple(runs[a:b])) for a, b in itertools.pairwise(cuts)]
 
 
 @dataclass(frozen=True)
@@ -44,15 +122,25 @@ class UnitContext:
 
     scenario_text: str
     source: str
-    engine: str = "scalar"
     after_s: float = 300.0
     record_dir: str | None = None      # --record: each run's MCAP in this folder
     keys: tuple[str, ...] = ()         # the grid's keys (the recordings' names)
 
 
-def error_text(exc: BaseException) -> str:
-    text = f"{type(exc).__name__}: {exc}".replace("\n", " ").replace("\r", " ").strip()
+def _one_line(text: str) -> str:
+    text = text.replace("\n", " ").replace("\r", " ").strip()
     return text if len(text) <= 300 else text[:297] + "..."
+
+
+def error_text(exc: BaseException) -> str:
+    """A failed run's status: the exception's type and line (300 characters at most)."""
+    return _one_line(f"{type(exc).__name__}: {exc}")
+
+
+def stopped_text(trace: Trace) -> str:
+    """The status of a run the batched engine stopped (``trace.error``, what the scalar
+    engine's ``DivergedError`` says): the same text as ``error_text`` of that error."""
+    return _one_line(f"{DivergedError.__name__}: {trace.error}")
 
 
 def recording_name(run: RunSpec, keys: list[str]) -> str:
@@ -60,51 +148,58 @@ def recording_name(run: RunSpec, keys: list[str]) -> str:
     return "_".join("".join(c if c.isalnum() or c in "._=-" else "-" for c in p) for p in parts) + ".mcap"
 
 
-def _row(run: RunSpec, scn: sc.Scenario, trace: Trace, ctx: UnitContext) -> dict:
-    return {"index": run.index, **metrics(trace, scn, ctx.after_s), "wall_s": trace.wall_s, "status": "ok"}
+def _row(run: RunSpec, scn: sc.Scenario, trace: Trace, ctx: UnitContext, engine: str) -> dict:
+    if trace.error is not None:                 # the batched engine stopped it: it diverged
+        return {"index": run.index, **dict.fromkeys(METRICS), "wall_s": trace.wall_s, "engine": engine,
+                "status": stopped_text(trace)}
+    return {"index": run.index, **metrics(trace, scn, ctx.after_s), "wall_s": trace.wall_s, "engine": engine,
+            "status": "ok"}
 
 
-def _failed(run: RunSpec, exc: BaseException, wall_s: float) -> dict:
-    return {"index": run.index, **dict.fromkeys(METRICS), "wall_s": wall_s, "status": error_text(exc)}
+def _failed(run: RunSpec, exc: BaseException, wall_s: float, engine: str) -> dict:
+    return {"index": run.index, **dict.fromkeys(METRICS), "wall_s": wall_s, "engine": engine,
+            "status": error_text(exc)}
 
 
-def run_unit(runs: list[RunSpec], ctx: UnitContext) -> list[dict]:
-    """The worker's function: the rows of ``runs`` (never raises for a run that fails)."""
+def run_unit(unit: Unit, ctx: UnitContext) -> list[dict]:
+    """The worker's function: the rows of ``unit.runs`` (never raises for a run that fails)."""
     raw = sc.parse_toml(ctx.scenario_text, source=ctx.source)
+    name = unit.engine
     rows: list[dict] = []
     todo: list[tuple[RunSpec, sc.Scenario]] = []
-    for run in runs:
+    for run in unit.runs:
         try:
             todo.append((run, sc.from_raw(raw, list(run.overrides))))
         except Exception as exc:    # validated before the sweep started: only a changed file
-            rows.append(_failed(run, exc, 0.0))
-    if ctx.record_dir is not None:      # --record: each run through the recorder
+            rows.append(_failed(run, exc, 0.0, name))
+    if ctx.record_dir is not None:      # --record: each run through the recorder (scalar)
         for run, scn in todo:
             out = Path(ctx.record_dir) / recording_name(run, list(ctx.keys))
             t0 = time.perf_counter()
             try:
-                rows.append(_row(run, scn, collect(scn, out=out, scenario_toml=ctx.scenario_text), ctx))
+                trace = collect(scn, out=out, scenario_toml=ctx.scenario_text)
+                rows.append(_row(run, scn, trace, ctx, "scalar"))
             except Exception as exc:
-                rows.append(_failed(run, exc, time.perf_counter() - t0))
+                rows.append(_failed(run, exc, time.perf_counter() - t0, "scalar"))
         return rows
-    engine, _ = ENGINES[ctx.engine]
+    engine = ENGINES[name]
     if len(todo) > 1:
         try:
             traces = engine([scn for _, scn in todo])
-            done = [_row(run, scn, tr, ctx) for (run, scn), tr in zip(todo, traces, strict=True)]
+            done = [_row(run, scn, tr, ctx, name) for (run, scn), tr in zip(todo, traces, strict=True)]
         except Exception:
             pass                                # find the one that fails: each alone
         else:
             return rows + done
     for run, scn in todo:
-        rows.extend(run_unit_one(run, scn, engine, ctx))
+        rows.extend(run_unit_one(run, scn, name, ctx))
     return rows
 
 
-def run_unit_one(run: RunSpec, scn: sc.Scenario, engine: Engine, ctx: UnitContext) -> list[dict]:
+def run_unit_one(run: RunSpec, scn: sc.Scenario, name: str, ctx: UnitContext) -> list[dict]:
     t0 = time.perf_counter()
     try:
-        [trace] = engine([scn])
-        return [_row(run, scn, trace, ctx)]
+        [trace] = ENGINES[name]([scn])
+        return [_row(run, scn, trace, ctx, name)]
     except Exception as exc:
-        return [_failed(run, exc, time.perf_counter() - t0)]
+        return [_failed(run, exc, time.perf_counter() - t0, name)]

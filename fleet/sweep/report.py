@@ -86,6 +86,25 @@ def summary(keys: list[str], pts: list[Point]) -> str:
     return "\n".join(out)
 
 
+def engines(ran: list[tuple[str, str | None]]) -> str:
+    """Which engine ran how many of the sweep's rows, and why the scalar engine ran those it
+    did when the batched engine was asked for (once per reason): ``ran`` is each row's
+    (engine, reason or None)."""
+    counts: dict[str, int] = {}
+    reasons: dict[str, int] = {}
+    for engine, why in ran:
+        counts[engine] = counts.get(engine, 0) + 1
+        if engine == "scalar" and why:
+            reasons[why] = reasons.get(why, 0) + 1
+    if not counts:
+        return "engines: no run done"
+    order = sorted(counts, key=lambda e: (e != "batched", e))
+    out = ["engines: " + ", ".join(f"{counts[e]} run{'s' if counts[e] != 1 else ''} on the {e} engine"
+                                   for e in order)]
+    out += [f"scalar engine for {n} run{'s' if n != 1 else ''}: {why}" for why, n in reasons.items()]
+    return "\n".join(out)
+
+
 def _numeric(values: list[Value]) -> bool:
     return all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
 

@@ -19,7 +19,8 @@ from fleet.sweep.grid import RunSpec, Value, canonical
 from fleet.sweep.metrics import METRICS
 from shoal import scenario as sc
 
-TAIL = ("wall_s", "status", "config")
+TAIL = ("wall_s", "engine", "status", "config")
+ENGINE_SINCE = "engine"         # a table written before this column: every row ran on the scalar engine
 
 
 def columns(keys: list[str]) -> list[str]:
@@ -60,13 +61,17 @@ class Table:
         if self.csv.exists():
             with open(self.csv, newline="", encoding="utf-8") as fh:
                 reader = csv.DictReader(fh)
-                if reader.fieldnames is not None and list(reader.fieldnames) != self.columns:
+                legacy = [c for c in self.columns if c != ENGINE_SINCE]
+                fill = reader.fieldnames is not None and list(reader.fieldnames) == legacy
+                if reader.fieldnames is not None and list(reader.fieldnames) != self.columns and not fill:
                     raise InputError(
                         f"{self.csv} holds a sweep with the columns {','.join(reader.fieldnames)}, not "
                         f"{','.join(self.columns)}: give another --out, or move that file away")
                 for row in reader:
                     if None in row or any(v is None for v in row.values()) or not row["status"]:
                         continue                # cut short
+                    if fill:
+                        row = {**row, ENGINE_SINCE: "scalar"}
                     self.rows[self.key_of(row)] = row
         self._rewrite(list(self.rows.values()))
         try:
@@ -94,7 +99,8 @@ class Table:
         row = {k: canonical(v) for k, v in zip(self.keys, run.point, strict=True)}
         row["seed"] = str(run.seed)
         row.update({m: cell(result[m]) for m in METRICS})
-        row.update(wall_s=cell(float(result["wall_s"])), status=result["status"], config=self.config)
+        row.update(wall_s=cell(float(result["wall_s"])), engine=result["engine"], status=result["status"],
+                   config=self.config)
         self._writer.writerow(row)
         self._fh.flush()
         self.rows[run.key(self.config)] = row
@@ -130,6 +136,7 @@ class Table:
         table["seed"] = pa.array([int(r["seed"]) for r in rows], type=pa.int64())
         for m in (*METRICS, "wall_s"):
             table[m] = pa.array([number(r[m]) for r in rows], type=pa.float64())
+        table["engine"] = pa.array([r["engine"] for r in rows], type=pa.string())
         table["status"] = pa.array([r["status"] for r in rows], type=pa.string())
         table["config"] = pa.array([r["config"] for r in rows], type=pa.string())
         tmp = self.parquet.with_name(self.parquet.name + ".tmp")
