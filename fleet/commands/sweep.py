@@ -64,6 +64,10 @@ def register(sub) -> None:
                    "loop), the summary says why; batched: refuse (exit 2) if a point is not supported; "
                    "scalar: every run on the scalar engine. A batched run's wall_s is its batch's wall time "
                    "divided among the batch's runs")
+    p.add_argument("--batch-size", type=_positive_int, metavar="N",
+                   help="runs per unit of the batched engine (default: as few units as keep every worker "
+                   "busy, at most ~80 MB of traces each; smaller units show progress sooner and lose less "
+                   "to Ctrl-C)")
     p.add_argument("--record", action="store_true",
                    help="record every run to DIR/recordings/<grid values>_seed=<N>.mcap (for shoal analyze; "
                    "on the scalar engine)")
@@ -144,7 +148,8 @@ def run(args) -> int:
                                     "(pip install 'shoal[fast]')")
                 on_batched = []
         batched_ids = {r.index for r in on_batched}
-        b_units = batched_units(on_batched, [costs[r.point] for r in on_batched], backend.workers, min_lanes)
+        b_units = batched_units(on_batched, [costs[r.point] for r in on_batched], backend.workers, min_lanes,
+                                args.batch_size)
         units = b_units + [Unit("scalar", (r,)) for r in todo if r.index not in batched_ids]
         ctx = UnitContext(scenario_text=sweep.scenario_text, source=str(sweep.scenario_path),
                           after_s=args.after_s, record_dir=str(record_dir) if record_dir else None,
@@ -202,6 +207,10 @@ def _fallbacks(args, keys, scenarios) -> dict:
     line); ``--engine batched`` refuses the first one instead (exit 2)."""
     from fleet.sweep.grid import canonical
 
+    if args.batch_size is not None and (args.engine == "scalar" or args.record):
+        raise InputError("--batch-size is the batched engine's: "
+                         + ("--engine scalar" if args.engine == "scalar" else "--record")
+                         + " runs every run on the scalar engine (drop --batch-size)")
     if args.engine == "scalar":
         return {}
     if args.record:

@@ -92,14 +92,18 @@ def run_cost(scn: sc.Scenario) -> Cost:
     return Cost(len(scn.vehicle) * steps, len(scn.vehicle) * rows, len(scn.vehicle))
 
 
-def batched_units(runs: list[RunSpec], costs: list[Cost], workers: int, min_lanes: int = 1) -> list[Unit]:
-    """The batched runs in grid order as units of contiguous runs of about equal work: one
+def batched_units(runs: list[RunSpec], costs: list[Cost], workers: int, min_lanes: int = 1,
+                  size: int | None = None) -> list[Unit]:
+    """The batched runs in grid order as units: of ``size`` runs each when given (the last
+    fewer); else of contiguous runs of about equal work: one
     per worker when each then has at least ``SPLIT_VEHICLE_STEPS`` of work (else fewer),
     more when a unit would hold more than ``MAX_UNIT_SAMPLES`` (then a multiple of the
     workers, so that they finish together); never so many that a unit has fewer than
     ``min_lanes`` vehicles (numpy's kernel: ``NUMPY_MIN_LANES``)."""
     if not runs:
         return []
+    if size is not None:
+        return [Unit("batched", tuple(runs[i:i + size])) for i in range(0, len(runs), size)]
     work = [c.vehicle_steps for c in costs]
     total = sum(work)
     k = max(1, min(workers, total // SPLIT_VEHICLE_STEPS))

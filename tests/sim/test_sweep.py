@@ -1,6 +1,8 @@
 """``shoal sweep`` end to end: the table, resuming, a run that raises, Ctrl-C, the Dask
 backend against local value for value, the metrics against ``shoal analyze`` of the same run
-recorded, and the eq6 reference sweep against v_L / (1 + k tau_eff)."""
+recorded, the eq6 reference sweep against v_L / (1 + k tau_eff), and the engines: batched
+(the default, ``--engine auto``, for every point it supports) and scalar giving the same
+table, the fallback and its reason, ``--engine batched`` refusing a point it cannot run."""
 
 from __future__ import annotations
 
@@ -40,14 +42,20 @@ def _without_wall(rows):
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
+def _values(rows):
+    """A row's values, whichever engine ran it."""
+    return [{k: v for k, v in r.items() if k not in ("wall_s", "engine")} for r in rows]
+
+
 def test_a_small_sweep_writes_one_row_per_run_in_grid_order(tmp_path):
     out = tmp_path / "s"
     code, stdout, stderr = _run(["sweep", str(PAPER), *GRID, "--seeds", "2", *SHORT, "--out", str(out),
                                  "--workers", "2", "-q"])
     assert code == 0, stderr
     rows = _rows(out / "runs.csv")
-    assert list(rows[0]) == ["channel.latency_s", "coordination.law", "seed", *METRICS, "wall_s", "status",
-                             "config"]
+    assert list(rows[0]) == ["channel.latency_s", "coordination.law", "seed", *METRICS, "wall_s", "engine",
+                             "status", "config"]
+    assert {r["engine"] for r in rows} == {"batched"}                # --engine auto: all supported
     assert [(r["channel.latency_s"], r["coordination.law"], r["seed"]) for r in rows] == [
         (lat, law, seed) for lat in ("0", "5") for law in ("eq6", "stamped") for seed in ("1", "2")]
     assert all(r["status"] == "ok" for r in rows)
@@ -68,16 +76,19 @@ def test_a_small_sweep_writes_one_row_per_run_in_grid_order(tmp_path):
     # the summary: a header and one line per point
     lines = stdout.strip().splitlines()
     assert lines[0].split()[:4] == ["channel.latency_s", "coordination.law", "runs", "ok"]
-    assert [ln.split()[:3] for ln in lines[1:]] == [[lat, law, "2/2"] for lat in ("0", "5")
-                                                   for law in ("eq6", "stamped")]
+    assert [ln.split()[:3] for ln in lines[1:-1]] == [[lat, law, "2/2"] for lat in ("0", "5")
+                                                     for law in ("eq6", "stamped")]
+    assert lines[-1] == "engines: 8 runs on the batched engine"
     assert (out / "lines.png").stat().st_size > 10_000 and (out / "heatmap.png").stat().st_size > 10_000
 
 
 def test_a_rerun_runs_only_what_is_missing(tmp_path):
     out = tmp_path / "s"
-    argv = ["sweep", str(PAPER), *GRID, *SHORT, "--out", str(out), "--workers", "1", "-q", "--no-plots"]
+    argv = ["sweep", str(PAPER), *GRID, *SHORT, "--out", str(out), "--workers", "1", "-q", "--no-plots",
+            "--engine", "scalar"]
     assert _run(argv)[0] == 0
     first = _rows(out / "runs.csv")
+    assert {r["engine"] for r in first} == {"scalar"}
     code, _, stderr = _run(argv)
     assert code == 0 and "4 runs (4 points x 1 seed), 4 in" in stderr and "0 to run" in stderr
     assert _rows(out / "runs.csv") == first                          # nothing ran again: same wall_s too
@@ -94,8 +105,9 @@ def test_a_rerun_runs_only_what_is_missing(tmp_path):
     assert [r["wall_s"] for i, r in enumerate(again) if i != 2] == [r["wall_s"] for i, r in enumerate(first)
                                                                     if i != 2]
     # a grid with one more value runs only the new points; another --set reuses nothing
-    code, _, stderr = _run([*argv[:2], "--grid", "channel.latency_s=0,5,8", *argv[4:]])
+    code, _, stderr = _run([*argv[:2], "--grid", "channel.latency_s=0,5,8", *argv[4:-2]])   # batched
     assert code == 0 and "6 runs" in stderr and "2 to run" in stderr
+    assert [r["engine"] for r in _rows(out / "runs.csv")[:6]] == ["scalar"] * 4 + ["batched"] * 2
     code, _, stderr = _run([*argv, "--set", "coordination.k=0.2"])
     assert code == 0 and "4 to run" in stderr
     assert len(_rows(out / "runs.csv")) == 10        # the other scenario's rows are kept, not reused
@@ -127,9 +139,14 @@ def _wait_for(cond, timeout_s: float, what: str):
         time.sleep(0.02)                # polling a condition, not a guess at a duration
 
 
-def test_ctrl_c_keeps_the_rows_done_and_a_rerun_resumes(tmp_path):
+@pytest.mark.parametrize("engine", [
+    ["--engine", "scalar", "--set", "clock.duration_s=100"],
+    # batched units of 2 runs (1000 s: a unit takes long enough to be interrupted)
+    ["--engine", "batched", "--batch-size", "2", "--set", "clock.duration_s=1000"],
+], ids=["scalar", "batched"])
+def test_ctrl_c_keeps_the_rows_done_and_a_rerun_resumes(tmp_path, engine):
     out = tmp_path / "s"
-    argv = ["sweep", str(PAPER), "--grid", "channel.latency_s=0:10:21", "--set", "clock.duration_s=100",
+    argv = ["sweep", str(PAPER), "--grid", "channel.latency_s=0:10:21", *engine,
             "--out", str(out), "--workers", "2", "-q", "--no-plots"]
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.Popen([sys.executable, "-m", "fleet.cli", *argv], cwd=ROOT, env=env,
@@ -147,6 +164,7 @@ def test_ctrl_c_keeps_the_rows_done_and_a_rerun_resumes(tmp_path):
     assert "interrupted with" in stderr and "the same command again runs the rest" in stderr
     done = _rows(out / "runs.csv")
     assert 1 <= len(done) < 21 and all(r["status"] == "ok" for r in done)
+    assert {r["engine"] for r in done} == {engine[1]}
     lat = [float(r["channel.latency_s"]) for r in done]
     assert lat == sorted(lat)                                   # rewritten in grid order
     assert stdout.strip()                                       # the summary of what was done
@@ -167,11 +185,17 @@ def test_the_dask_backend_gives_the_same_table_as_local(tmp_path):
                                   dashboard_address=None, scheduler_port=0) as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         code, _, stderr = _run([*argv, "--out", str(tmp_path / "dask"),
-                                "--scheduler", cluster.scheduler_address])
-    assert code == 0, stderr
-    assert "dask scheduler tcp://127.0.0.1:" in stderr and "(2 workers)" in stderr
+                                "--scheduler", cluster.scheduler_address, "--batch-size", "3"])
+        assert code == 0, stderr
+        assert "dask scheduler tcp://127.0.0.1:" in stderr and "(2 workers)" in stderr
+        assert "8 on the batched engine in 3 units" in stderr
+        code, _, stderr = _run([*argv, "--out", str(tmp_path / "dask-scalar"),
+                                "--scheduler", cluster.scheduler_address, "--engine", "scalar"])
+        assert code == 0, stderr
     local, dask = _rows(tmp_path / "local" / "runs.csv"), _rows(tmp_path / "dask" / "runs.csv")
     assert len(local) == 8 and _without_wall(dask) == _without_wall(local)
+    assert {r["engine"] for r in dask} == {"batched"}
+    assert _values(_rows(tmp_path / "dask-scalar" / "runs.csv")) == _values(local)
 
 
 def test_the_metrics_agree_with_shoal_analyze_of_the_recorded_run(tmp_path):
@@ -233,3 +257,80 @@ def test_without_pyarrow_the_csv_is_written_and_one_line_says_how_to_get_parquet
     assert code == 0, stderr
     assert len(_rows(out / "runs.csv")) == 2 and not (out / "runs.parquet").exists()
     assert "runs.parquet not written: it needs pyarrow, pip install 'shoal[sweep]'" in stderr
+
+
+def test_the_batched_and_the_scalar_engine_give_the_same_table(tmp_path):
+    """Every row's values, a diverged run's status included (auv2 of 1 g: tests/sim/test_divergence.py)."""
+    grid = ["--grid", "vehicle.auv2.params.m11=0.001,31.87", "--grid", "coordination.law=eq6,stamped"]
+    tables, outs = {}, {}
+    for engine in ("scalar", "batched"):
+        code, outs[engine], stderr = _run(["sweep", str(PAPER), *grid, *SHORT, "--out",
+                                           str(tmp_path / engine), "--workers", "1", "-q", "--no-plots",
+                                           "--engine", engine])
+        assert code == 0, stderr
+        tables[engine] = _rows(tmp_path / engine / "runs.csv")
+    scalar, batched = tables["scalar"], tables["batched"]
+    assert _values(batched) == _values(scalar)
+    assert [r["engine"] for r in scalar] == ["scalar"] * 4
+    assert [r["engine"] for r in batched] == ["batched"] * 4
+    assert [r["status"][:37] for r in batched] == ["DivergedError: auv2 diverged at t = 0"] * 2 + ["ok"] * 2
+    assert all(float(r["wall_s"]) > 0 for r in batched)
+    assert outs["batched"].splitlines()[:-1] == outs["scalar"].splitlines()[:-1]      # the same summary
+    assert outs["scalar"].splitlines()[-1] == "engines: 4 runs on the scalar engine"
+    assert outs["batched"].splitlines()[-1] == "engines: 4 runs on the batched engine"
+
+
+def test_auto_leaves_a_point_the_batched_engine_cannot_run_to_the_scalar_one_and_says_why(tmp_path):
+    grid = ["--grid", "channel.half_duplex=false,true", "--seeds", "2", "--set", "clock.duration_s=10"]
+    out = tmp_path / "s"
+    code, stdout, stderr = _run(["sweep", str(PAPER), *grid, "--out", str(out), "-q", "--no-plots"])
+    assert code == 0, stderr
+    assert "(2 on the batched engine in 1 unit, 2 on the scalar engine)" in stderr
+    rows = _rows(out / "runs.csv")
+    assert [(r["channel.half_duplex"], r["engine"]) for r in rows] == [
+        ("false", "batched"), ("false", "batched"), ("true", "scalar"), ("true", "scalar")]
+    assert stdout.splitlines()[-2:] == [
+        "engines: 2 runs on the batched engine, 2 runs on the scalar engine",
+        "scalar engine for 2 runs: channel.half_duplex: half-duplex modems are scalar-only"]
+    # --engine batched refuses, naming the point, before anything runs or is written
+    code, _, stderr = _run(["sweep", str(PAPER), *grid, "--out", str(tmp_path / "b"), "--engine", "batched"])
+    assert code == 2 and not (tmp_path / "b").exists()
+    assert stderr.strip().splitlines() == [
+        "shoal sweep: error: --engine batched: --grid point channel.half_duplex=true: channel.half_duplex: "
+        "half-duplex modems are scalar-only (--engine auto runs such points on the scalar engine)"]
+    for bad, what in ((["--engine", "batched", "--record"], "--engine batched: --record"),
+                      (["--engine", "scalar", "--batch-size", "4"], "--batch-size is the batched engine's")):
+        code, _, stderr = _run(["sweep", str(PAPER), "--grid", "coordination.k=0.1,0.2", "--out",
+                                str(tmp_path / "c"), *bad])
+        assert code == 2 and what in stderr and len(stderr.strip().splitlines()) == 1, stderr
+
+
+def test_without_numba_a_batch_too_small_for_numpys_kernel_runs_scalar(tmp_path, monkeypatch):
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "numba" else
+                        find_spec(name, *a))
+    code, stdout, stderr = _run(["sweep", str(PAPER), "--grid", "coordination.k=0.1,0.2", "--set",
+                                 "clock.duration_s=10", "--out", str(tmp_path / "s"), "-q", "--no-plots"])
+    assert code == 0, stderr
+    assert [r["engine"] for r in _rows(tmp_path / "s" / "runs.csv")] == ["scalar", "scalar"]
+    assert stdout.splitlines()[-1] == ("scalar engine for 2 runs: numba is not installed and the batch would "
+                                       "have 6 vehicles: numpy's kernel beats the scalar engine from 64 "
+                                       "(pip install 'shoal[fast]')")
+
+
+def test_a_table_from_before_the_engine_column_is_resumed(tmp_path):
+    out = tmp_path / "s"
+    argv = ["sweep", str(PAPER), "--grid", "coordination.k=0.1,0.2", "--set", "clock.duration_s=10",
+            "--out", str(out), "-q", "--no-plots", "--engine", "scalar"]
+    assert _run(argv)[0] == 0
+    rows = _rows(out / "runs.csv")
+    old = [c for c in rows[0] if c != "engine"]
+    with open(out / "runs.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=old, lineterminator="\n", extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
+    code, _, stderr = _run(argv)
+    assert code == 0 and "2 in" in stderr and "0 to run" in stderr, stderr
+    assert _rows(out / "runs.csv") == rows              # read as the scalar engine's, written back

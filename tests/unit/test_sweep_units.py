@@ -1,0 +1,57 @@
+"""How ``shoal sweep`` cuts the batched engine's runs into units (``fleet.sweep.engines.batched_units``):
+every run once, in grid order; as many units as workers when the work is worth splitting, fewer
+when it is not; more (a multiple of the workers) when a unit would hold too much; never fewer
+vehicles in a unit than numpy's kernel needs."""
+
+from __future__ import annotations
+
+from fleet.sweep import engines as E
+from fleet.sweep.grid import RunSpec
+from shoal import scenario as sc
+from tests.conftest import PAPER
+
+
+def _runs(n):
+    return [RunSpec(i, (i,), 1, ()) for i in range(n)]
+
+
+def _flat(units):
+    return [r.index for u in units for r in u.runs]
+
+
+def test_the_paper_runs_cost_what_they_simulate():
+    scn = sc.load(PAPER, ["clock.duration_s=1000"])
+    # 3 vehicles, 20 000 steps of 0.05 s, nav at 10 Hz
+    assert E.run_cost(scn) == E.Cost(vehicle_steps=60_000, samples=30_000, vehicles=3)
+
+
+def test_small_work_stays_in_one_unit_and_large_work_is_split_evenly_over_the_workers():
+    small = E.Cost(60_000, 30, 3)                        # 11 paper-like runs: 660 000 vehicle-steps
+    [unit] = E.batched_units(_runs(11), [small] * 11, workers=2)
+    assert unit.engine == "batched" and _flat([unit]) == list(range(11))
+    big = E.Cost(E.SPLIT_VEHICLE_STEPS, 30, 3)           # each run worth a worker of its own
+    units = E.batched_units(_runs(7), [big] * 7, workers=2)
+    assert [len(u.runs) for u in units] == [4, 3] and _flat(units) == list(range(7))
+    # uneven work: the cut is where half the work is, not half the runs
+    costs = [E.Cost(E.SPLIT_VEHICLE_STEPS * 6, 30, 3)] + [E.Cost(E.SPLIT_VEHICLE_STEPS, 30, 3)] * 6
+    assert [len(u.runs) for u in E.batched_units(_runs(7), costs, workers=2)] == [1, 6]
+    # never more units than runs
+    assert [len(u.runs) for u in E.batched_units(_runs(1), [big], workers=4)] == [1]
+    assert E.batched_units([], [], workers=2) == []
+
+
+def test_memory_caps_a_unit_in_a_multiple_of_the_workers():
+    runs = _runs(200)
+    costs = [E.Cost(60_000, 30_000, 3)] * 200            # 200 paper runs of 1000 s: 6e6 samples
+    units = E.batched_units(runs, costs, workers=2)
+    assert len(units) == 4 and [len(u.runs) for u in units] == [50, 50, 50, 50]
+    assert all(sum(costs[r.index].samples for r in u.runs) <= E.MAX_UNIT_SAMPLES for u in units)
+    assert _flat(units) == list(range(200))
+
+
+def test_numpys_kernel_keeps_enough_vehicles_in_a_unit_and_a_size_is_a_size():
+    big = E.Cost(E.SPLIT_VEHICLE_STEPS, 30, 3)
+    assert len(E.batched_units(_runs(40), [big] * 40, workers=2)) == 2
+    assert len(E.batched_units(_runs(40), [big] * 40, workers=2, min_lanes=E.NUMPY_MIN_LANES)) == 1
+    units = E.batched_units(_runs(7), [big] * 7, workers=2, size=3)
+    assert [len(u.runs) for u in units] == [3, 3, 1] and _flat(units) == list(range(7))
