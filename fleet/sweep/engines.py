@@ -65,7 +65,7 @@ ENGINES: dict[str, Engine] = {
 # processes pays only past a few seconds of work each (a process starts and loads the
 # compiled kernel in ~0.5 s); and a unit keeps its traces in memory until their metrics
 # are taken (40 bytes per vehicle per nav sample), so a unit is capped.
-SPLIT_VEHICLE_STEPS = 4_000_000     # work a unit must have before the batch is split further
+SPLIT_VEHICLE_STEPS = 300_000       # work each unit must have for the batch to be split over the workers
 MAX_UNIT_SAMPLES = 2_000_000        # vehicles x nav samples per unit (~80 MB of traces)
 NUMPY_MIN_LANES = 64                # numpy's kernel beats the scalar engine from ~20 vehicles
 

@@ -26,7 +26,7 @@ def test_the_paper_runs_cost_what_they_simulate():
 
 
 def test_small_work_stays_in_one_unit_and_large_work_is_split_evenly_over_the_workers():
-    small = E.Cost(60_000, 30, 3)                        # 11 paper-like runs: 660 000 vehicle-steps
+    small = E.Cost(E.SPLIT_VEHICLE_STEPS // 11, 30, 3)   # all together not worth two processes
     [unit] = E.batched_units(_runs(11), [small] * 11, workers=2)
     assert unit.engine == "batched" and _flat([unit]) == list(range(11))
     big = E.Cost(E.SPLIT_VEHICLE_STEPS, 30, 3)           # each run worth a worker of its own
