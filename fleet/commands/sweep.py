@@ -66,8 +66,8 @@ def register(sub) -> None:
                    "divided among the batch's runs")
     p.add_argument("--batch-size", type=_positive_int, metavar="N",
                    help="runs per unit of the batched engine (default: as few units as keep every worker "
-                   "busy, at most ~80 MB of traces each; smaller units show progress sooner and lose less "
-                   "to Ctrl-C)")
+                   "busy, each at most 2e6 vehicle x nav samples, ~50 paper runs of 1000 s; smaller "
+                   "units show progress sooner and lose less to Ctrl-C)")
     p.add_argument("--record", action="store_true",
                    help="record every run to DIR/recordings/<grid values>_seed=<N>.mcap (for shoal analyze; "
                    "on the scalar engine)")

@@ -61,12 +61,14 @@ ENGINES: dict[str, Engine] = {
 
 # The batched engine's units. A step of a batch costs a fixed part (numba's kernel ~25 us,
 # numpy's ~0.5 ms, whatever the lanes) plus ~0.4 us per vehicle (numba), so a unit wants
-# many runs; measured on this 2-core machine (README "Sweeps"), a batch split over two
-# processes pays only past a few seconds of work each (a process starts and loads the
-# compiled kernel in ~0.5 s); and a unit keeps its traces in memory until their metrics
-# are taken (40 bytes per vehicle per nav sample), so a unit is capped.
+# many runs. Measured on this 2-core machine (README "Sweeps"): the eq6 sweep (11 paper
+# runs of 1000 s, 660 000 vehicle-steps) took 2.5 s in two units against 2.9 s in one at a
+# load of ~1 (a process starts and loads the compiled kernel in ~0.5 s; under a load of 3
+# one unit was faster); 200 runs took the same in 2, 4 or 8 units. A unit holds its traces
+# and fates until their rows are taken: ~4.7 MB per paper run of 1000 s (peak RSS 416 MB
+# for a unit of 50, 650 MB for 100), so a unit is capped.
 SPLIT_VEHICLE_STEPS = 300_000       # work each unit must have for the batch to be split over the workers
-MAX_UNIT_SAMPLES = 2_000_000        # vehicles x nav samples per unit (~80 MB of traces)
+MAX_UNIT_SAMPLES = 2_000_000        # vehicles x nav samples per unit (50 paper runs of 1000 s)
 NUMPY_MIN_LANES = 64                # numpy's kernel beats the scalar engine from ~20 vehicles
 
 

@@ -3,7 +3,8 @@ row done), rewritten in grid order at the end with ``DIR/runs.parquet`` beside i
 
 A row's key is its grid values, its seed and ``config``, a hash of the scenario text and the
 ``--set`` overrides: a rerun skips the rows it finds, and rows of another scenario or
-``--set`` in the same folder are kept in the file but never reused.
+``--set`` in the same folder are kept in the file but never reused. The ``engine`` column
+says which engine ran the row; a file from before it is read as the scalar engine's.
 """
 
 from __future__ import annotations
