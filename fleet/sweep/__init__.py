@@ -1,8 +1,9 @@
 """``shoal sweep``: one scenario over a grid of ``--set`` values and seeds.
 
 - ``grid``: parsing ``--grid`` and spec files, expanding and validating every point;
-- ``engines``: the unit of work (a list of runs) and the engines that run it
-  (``list[Scenario] -> list[Trace]``), the recording run;
+- ``engines``: the unit of work (an engine and a list of runs), the engines that run it
+  (``list[Scenario] -> list[Trace]``: scalar, batched), how the batched engine's runs are
+  cut into units, the recording run;
 - ``metrics``: a run's metrics from its ``Trace``, as ``shoal analyze`` defines them;
 - ``backends``: local processes or a Dask distributed cluster;
 - ``table``: ``runs.csv`` (appended as runs complete, the resume key), ``runs.parquet``;

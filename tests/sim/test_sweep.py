@@ -139,14 +139,14 @@ def _wait_for(cond, timeout_s: float, what: str):
         time.sleep(0.02)                # polling a condition, not a guess at a duration
 
 
-@pytest.mark.parametrize("engine", [
-    ["--engine", "scalar", "--set", "clock.duration_s=100"],
-    # batched units of 2 runs (1000 s: a unit takes long enough to be interrupted)
-    ["--engine", "batched", "--batch-size", "2", "--set", "clock.duration_s=1000"],
+@pytest.mark.parametrize("n, engine", [
+    (21, ["--engine", "scalar", "--set", "clock.duration_s=100"]),
+    # batched units of one run of 500 s (~0.25 s each: long enough to interrupt)
+    (11, ["--engine", "batched", "--batch-size", "1", "--set", "clock.duration_s=500"]),
 ], ids=["scalar", "batched"])
-def test_ctrl_c_keeps_the_rows_done_and_a_rerun_resumes(tmp_path, engine):
+def test_ctrl_c_keeps_the_rows_done_and_a_rerun_resumes(tmp_path, n, engine):
     out = tmp_path / "s"
-    argv = ["sweep", str(PAPER), "--grid", "channel.latency_s=0:10:21", *engine,
+    argv = ["sweep", str(PAPER), "--grid", f"channel.latency_s=0:10:{n}", *engine,
             "--out", str(out), "--workers", "2", "-q", "--no-plots"]
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.Popen([sys.executable, "-m", "fleet.cli", *argv], cwd=ROOT, env=env,
@@ -163,15 +163,15 @@ def test_ctrl_c_keeps_the_rows_done_and_a_rerun_resumes(tmp_path, engine):
     assert proc.returncode == 130, stderr
     assert "interrupted with" in stderr and "the same command again runs the rest" in stderr
     done = _rows(out / "runs.csv")
-    assert 1 <= len(done) < 21 and all(r["status"] == "ok" for r in done)
+    assert 1 <= len(done) < n and all(r["status"] == "ok" for r in done)
     assert {r["engine"] for r in done} == {engine[1]}
     lat = [float(r["channel.latency_s"]) for r in done]
     assert lat == sorted(lat)                                   # rewritten in grid order
     assert stdout.strip()                                       # the summary of what was done
     code, _, stderr = _run(argv)
-    assert code == 0 and f"{len(done)} in" in stderr and f"{21 - len(done)} to run" in stderr
+    assert code == 0 and f"{len(done)} in" in stderr and f"{n - len(done)} to run" in stderr
     final = _rows(out / "runs.csv")
-    assert len(final) == 21 and {r["channel.latency_s"]: r for r in final}.keys() >= {
+    assert len(final) == n and {r["channel.latency_s"]: r for r in final}.keys() >= {
         r["channel.latency_s"] for r in done}
     before = {d["channel.latency_s"] for d in done}
     assert _without_wall([r for r in final if r["channel.latency_s"] in before]) == _without_wall(done)
