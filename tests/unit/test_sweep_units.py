@@ -55,3 +55,20 @@ def test_numpys_kernel_keeps_enough_vehicles_in_a_unit_and_a_size_is_a_size():
     assert len(E.batched_units(_runs(40), [big] * 40, workers=2, min_lanes=E.NUMPY_MIN_LANES)) == 1
     units = E.batched_units(_runs(7), [big] * 7, workers=2, size=3)
     assert [len(u.runs) for u in units] == [3, 3, 1] and _flat(units) == list(range(7))
+
+
+def test_a_unit_the_engine_raises_on_is_run_again_run_by_run(monkeypatch):
+    """One bad run in a batch costs only its own row; the others are the batched engine's."""
+    def flaky(scns):
+        if any(s.coordination.k == 0.2 for s in scns):
+            raise ValueError("k = 0.2 refused")
+        return E.batched(scns)
+
+    monkeypatch.setitem(E.ENGINES, "batched", flaky)
+    runs = tuple(RunSpec(i, (k,), 1, ("clock.duration_s=10", f"coordination.k={k}")) for i, k in
+                 enumerate((0.1, 0.2, 0.3)))
+    ctx = E.UnitContext(scenario_text=PAPER.read_text(), source=str(PAPER))
+    rows = E.run_unit(E.Unit("batched", runs), ctx)
+    assert [(r["index"], r["engine"], r["status"]) for r in rows] == [
+        (0, "batched", "ok"), (1, "batched", "ValueError: k = 0.2 refused"), (2, "batched", "ok")]
+    assert rows[0]["fleet_speed"] > 0.4 and rows[1]["fleet_speed"] is None
