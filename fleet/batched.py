@@ -38,7 +38,7 @@ import numpy as np
 
 from agents import control, dynamics
 from agents.vehicle import LIMITS, DivergedError, Vehicle
-from fleet.trace import Fate, Trace
+from fleet.trace import Fate, Trace, nav_times
 from shoal import paths as shoal_paths
 from shoal import scenario as sc
 from shoal.clock import s_to_ns
@@ -153,7 +153,7 @@ class _Batch:
             dt_ns = s_to_ns(scn.clock.dt_s)
             nav_ns = s_to_ns(1.0 / scn.clock.nav_rate_hz)
             end_ns = s_to_ns(scn.clock.duration_s) // dt_ns * dt_ns
-            rows = -(-end_ns // nav_ns)
+            rows = nav_times(dt_ns, nav_ns, end_ns).size
             V = len(ids)
             self.runs.append(_Run(scn, ids, len(vehicles), -(-end_ns // dt_ns), dt_ns, nav_ns, rows,
                                   base))
@@ -347,7 +347,7 @@ class _Batch:
             if not L.gid.size:
                 break
             t = k * L.dt_ns
-            rec = t % L.nav_ns == 0        # observe: the state at t, before the step
+            rec = t >= L.next_nav          # observe: the state at t, before the step that publishes nav
             if rec.any():
                 self._observe(rec, t)
             deliveries = self.schedule.pop(k, None)
@@ -669,7 +669,7 @@ class _Batch:
             tr = Trace(
                 ids=run.ids, hears={k: list(v) for k, v in scn.hears().items()}, v_L=scn.fleet.speed,
                 dt_s=scn.clock.dt_s, duration_s=run.steps * run.dt_ns * 1e-9,
-                t_ns=np.arange(run.rows, dtype=np.int64) * run.nav_ns,
+                t_ns=nav_times(run.dt_ns, run.nav_ns, run.steps * run.dt_ns),
                 gamma=self.o_gamma[seg].reshape(run.rows, V),
                 position_m=self.o_pos[seg].reshape(run.rows, V, 3),
                 e_norm_m=self.o_enorm[seg].reshape(run.rows, V), fates=per_run[r],

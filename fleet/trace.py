@@ -4,7 +4,9 @@ Two engines produce it: the scalar engine (``collect``, the in-process ``shoal s
 with an observer on its bus) and the batched one (many runs stepped at once). A test
 holds them equal, so the metrics a sweep reports do not depend on which engine ran.
 
-- ``t_ns``: the nav grid (every ``1 / clock.nav_rate_hz``), shape (n,);
+- ``t_ns``: when the nav samples were taken, shape (n,): sample k at the first step at or
+  after k / clock.nav_rate_hz (``nav_times``; on the grid itself when the nav period is a
+  multiple of dt, as in every shipped scenario);
 - ``gamma``, ``position_m``: each vehicle's unquantised state at those instants, taken
   before the step at that instant (shapes (n, V) and (n, V, 3));
 - ``e_norm_m``: the path-following error |e| each vehicle published in its nav sample
@@ -61,6 +63,14 @@ class Trace:
         return self.delivered / len(self.fates) if self.fates else float("nan")
 
 
+def nav_times(dt_ns: int, nav_ns: int, end_ns: int) -> np.ndarray:
+    """The steps a vehicle publishes nav at (``agents.vehicle``: the first step at or after
+    each multiple of the nav period, the period at least one step), before ``end_ns``."""
+    k = np.arange(-(-end_ns // nav_ns) + 1, dtype=np.int64)
+    t = -(-(k * nav_ns) // dt_ns) * dt_ns
+    return t[t < end_ns]
+
+
 def collect(scn: sc.Scenario, out=None, scenario_toml: str = "") -> Trace:
     """Run ``scn`` in process (the scalar engine) and return its trace; with ``out``, record
     the run to that MCAP too (``shoal sim``'s recording, ``scenario_toml`` attached)."""
@@ -71,7 +81,9 @@ def collect(scn: sc.Scenario, out=None, scenario_toml: str = "") -> Trace:
     nav_ns = s_to_ns(1.0 / scn.clock.nav_rate_hz)
     dt_ns = s_to_ns(scn.clock.dt_s)
     end_ns = s_to_ns(scn.clock.duration_s) // dt_ns * dt_ns
-    n = -(-end_ns // nav_ns)
+    times = nav_times(dt_ns, nav_ns, end_ns)
+    row_of = {int(t): i for i, t in enumerate(times)}
+    n = times.size
     gamma = np.full((n, len(ids)), np.nan)
     pos = np.full((n, len(ids), 3), np.nan)
     e_norm = np.full((n, len(ids)), np.nan)
@@ -80,7 +92,7 @@ def collect(scn: sc.Scenario, out=None, scenario_toml: str = "") -> Trace:
 
     def on_nav(_key: str, payload: bytes) -> None:
         msg = m.decode(payload, m.Nav)
-        e_norm[msg.t_ns // nav_ns, col[msg.vehicle_id]] = msg.e_norm_m
+        e_norm[row_of[msg.t_ns], col[msg.vehicle_id]] = msg.e_norm_m
 
     def on_event(_key: str, payload: bytes) -> None:
         ev = m.decode(payload)
@@ -88,8 +100,8 @@ def collect(scn: sc.Scenario, out=None, scenario_toml: str = "") -> Trace:
             fates.append((ev.t_ns, ev.src, ev.dst, ev.seq, ev.t_tx_ns, ev.fate, ev.reason, ev.t_rx_ns))
 
     def observe(k: int, t_ns: int, nodes) -> None:
-        if t_ns % nav_ns == 0:
-            row = t_ns // nav_ns
+        row = row_of.get(t_ns)
+        if row is not None:
             for node in nodes:
                 j = col[node.vehicle.id]
                 gamma[row, j] = node.vehicle.gamma
@@ -101,7 +113,7 @@ def collect(scn: sc.Scenario, out=None, scenario_toml: str = "") -> Trace:
     res = run(scn, out, scenario_toml=scenario_toml, bus=bus, observe=observe)
     return Trace(
         ids=ids, hears={k: list(v) for k, v in scn.hears().items()}, v_L=scn.fleet.speed,
-        dt_s=scn.clock.dt_s, duration_s=res.sim_s, t_ns=np.arange(n, dtype=np.int64) * nav_ns,
+        dt_s=scn.clock.dt_s, duration_s=res.sim_s, t_ns=times,
         gamma=gamma, position_m=pos, e_norm_m=e_norm, fates=fates, final_gamma=res.final_gamma,
         frames_sent=res.frames_sent, wall_s=res.wall_s, engine="scalar",
     )

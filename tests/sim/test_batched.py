@@ -31,12 +31,12 @@ def assert_same(scalar, batched, exact: bool = False) -> None:
     assert batched.engine == "batched" and batched.error is None
     assert batched.ids == scalar.ids and batched.hears == scalar.hears
     np.testing.assert_array_equal(batched.t_ns, scalar.t_ns)
-    assert scalar.gamma.shape == batched.gamma.shape and not np.isnan(scalar.gamma[0]).any()
-    # (a nav instant off the step grid is nan in both: the scalar engine samples on the grid)
-    np.testing.assert_array_equal(np.isnan(batched.gamma), np.isnan(scalar.gamma))
-    np.testing.assert_array_equal(np.isnan(batched.position_m), np.isnan(scalar.position_m))
-    assert np.nanmax(np.abs(batched.gamma - scalar.gamma)) <= 1e-9
-    assert np.nanmax(np.abs(batched.position_m - scalar.position_m)) <= 1e-9
+    assert scalar.gamma.shape == batched.gamma.shape
+    # every nav sample is there, in both (a nav period off the step grid: at the step after)
+    for a in (scalar.gamma, batched.gamma, scalar.position_m, batched.position_m, scalar.e_norm_m):
+        assert not np.isnan(a).any()
+    assert np.max(np.abs(batched.gamma - scalar.gamma)) <= 1e-9
+    assert np.max(np.abs(batched.position_m - scalar.position_m)) <= 1e-9
     np.testing.assert_array_equal(batched.e_norm_m, scalar.e_norm_m)
     assert batched.fates == scalar.fates
     assert batched.frames_sent == scalar.frames_sent
