@@ -33,6 +33,7 @@ from fleet.common import (
     load_scenario,
     port_arg,
     print_config,
+    require_foxglove,
     rtf_arg,
     rtf_text,
     seed_arg,
@@ -80,6 +81,9 @@ def register(sub) -> None:
                    help="web viewer port (default 9090)")
     u.add_argument("--grpc-port", type=port_arg, default=9876, metavar="PORT",
                    help="viewer data port (default 9876)")
+    u.add_argument("--foxglove-port", type=port_arg, metavar="PORT",
+                   help="also serve the fleet live to Foxglove or Lichtblick on ws://127.0.0.1:PORT (shoal "
+                   "view --foxglove; needs pip install 'shoal[foxglove]'); default: no Foxglove server")
     add_scenario_args(u)
     u.set_defaults(func=run)
 
@@ -134,6 +138,8 @@ def run(args) -> int:
         return print_config(scn)
     duration = scn.clock.duration_s
     lockstep = args.rtf is None
+    if args.foxglove_port is not None:
+        require_foxglove("shoal up --foxglove-port")
     out = Path(args.out) if args.out else Path("runs") / f"{Path(args.scenario).stem}-live.mcap"
     logs = out.with_suffix(".logs")
     try:
@@ -162,13 +168,17 @@ def run(args) -> int:
     if not args.no_view and not view:
         print("shoal up: no viewer: rerun-sdk is not installed (pip install 'shoal[view]'); "
               "the run is recorded as usual", file=sys.stderr)
-    waits = ["--require", "recorder"] + (["--wait-for", "viewer"] if view else [])
+    foxglove = args.foxglove_port is not None
+    waits = ["--require", "recorder"] + (["--wait-for", "viewer"] if view or foxglove else [])
     spawn("netem", ["netem", "-s", args.scenario, "--rtf", rtf_text(args.rtf), "-l", endpoint, *waits, *sets])
     spawn("record", ["record", "-s", args.scenario, "-o", str(out), "-e", endpoint, *sets,
                      *(["--no-foxglove"] if args.no_foxglove else [])])
     if view:
         spawn("view", ["view", "-s", args.scenario, "-e", endpoint, "--web-port", str(args.web_port),
                        "--grpc-port", str(args.grpc_port), *sets])
+    if foxglove:
+        spawn("foxglove", ["view", "-s", args.scenario, "-e", endpoint, "--foxglove", "--port",
+                           str(args.foxglove_port), *sets])
     for v in scn.vehicle:
         spawn(v.id, ["agent", "-s", args.scenario, "--id", v.id, "-e", endpoint, *sets])
     agents = [v.id for v in scn.vehicle]
@@ -178,6 +188,9 @@ def run(args) -> int:
         from viz.live_view import viewer_url
 
         print(f"shoal up: watch it at {viewer_url(args.web_port, args.grpc_port)}", file=sys.stderr)
+    if foxglove:
+        print(f"shoal up: in Foxglove or Lichtblick, open ws://127.0.0.1:{args.foxglove_port} "
+              "(Foxglove WebSocket)", file=sys.stderr)
 
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -223,7 +236,8 @@ def run(args) -> int:
     finally:
         bus.close()
         # the viewer and the recorder before netem: they finish their files
-        for name in agents + (["view"] if view else []) + ["record", "netem"]:
+        viewers = (["view"] if view else []) + (["foxglove"] if foxglove else [])
+        for name in agents + viewers + ["record", "netem"]:
             p = children[name]
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
@@ -235,10 +249,11 @@ def run(args) -> int:
                     failed = True
     wall = time.monotonic() - t_start
     codes = {n: p.returncode for n, p in children.items()}
-    bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT) and n != "view"}
-    if view and codes.get("view") not in (0, -signal.SIGINT):
-        print(f"shoal up: the viewer failed (code {codes.get('view')}; port taken? see "
-              f"{logs / 'view.log'}); the run itself is unaffected", file=sys.stderr)
+    bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT) and n not in ("view", "foxglove")}
+    for name, what in (("view", "viewer"), ("foxglove", "Foxglove server")):
+        if name in codes and codes[name] not in (0, -signal.SIGINT):
+            print(f"shoal up: the {what} failed (code {codes[name]}; port taken? see "
+                  f"{logs / (name + '.log')}); the run itself is unaffected", file=sys.stderr)
     if bad:
         print(f"shoal up: children failed: {bad}; logs in {logs}/", file=sys.stderr)
         failed = True

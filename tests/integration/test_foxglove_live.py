@@ -138,6 +138,42 @@ def test_a_live_fleet_in_foxglove_every_vehicle_on_loopback_only(live, tmp_path)
     assert not listening(port)                       # the port closes with the process
 
 
+def test_shoal_up_serves_foxglove_too(tmp_path):
+    """`shoal up --foxglove-port`: the fleet's launcher starts the Foxglove server beside the
+    recorder (netem waits for it), and a client sees every vehicle."""
+    import sys
+
+    from tests.integration.fleetproc import ROOT
+
+    port = free_port()
+    log = tmp_path / "up.log"
+    with open(log, "w") as fh:
+        argv = ["up", str(PAPER), "--rtf", "5", "--duration-s", "60", "--no-view", "--no-analyze",
+                "--foxglove-port", str(port), "--out", str(tmp_path / "up.mcap")]
+        p = subprocess.Popen([sys.executable, "-m", "fleet.cli", *argv], stdout=fh, stderr=subprocess.STDOUT,
+                             cwd=ROOT)
+    try:
+        wait_for_line(p, log, f"open ws://127.0.0.1:{port}", 60)
+        deadline = time.monotonic() + 60
+        while True:                       # the server comes up in its own process
+            try:
+                c = Client(f"ws://127.0.0.1:{port}")
+                break
+            except (ConnectionError, websocket.WebSocketException):
+                assert time.monotonic() < deadline, "the Foxglove server did not come up"
+                time.sleep(0.2)           # polling a server that is starting, bounded by the deadline
+        c.until(lambda: {ch["topic"] for ch in c.channels.values()} >= {fb.VEHICLES}, 30, "an advertise")
+        c.subscribe([fb.VEHICLES])
+        c.until(lambda: {e["id"] for _, msg in c.received.get(fb.VEHICLES, ()) for e in msg["entities"]}
+                >= set(IDS), 60, "a scene update of every vehicle")
+        c.ws.close()
+        assert all("127.0.0.1:" in ln for ln in listening(port))
+    finally:
+        p.send_signal(2)
+        assert p.wait(timeout=60) in (0, 130)
+    assert "failed" not in log.read_text()
+
+
 def test_view_foxglove_says_what_is_wrong_with_a_taken_port(tmp_path):
     import socket
     import sys
