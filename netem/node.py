@@ -91,6 +91,12 @@ class NetemNode:
         self._subs = [bus.subscribe(keys.everything, self._on_message),
                       *serve_schemas(bus, keys)]      # the JSON Schema of every type on the wire
         self._joined_ns: dict[str, int] = {}             # agent -> netem's time when it (re)joined
+        # A lost vehicle (its token gone) still receives the frames sent while it was there,
+        # up to its last nav and one nav period; from the first frame sent after that it is
+        # out of the channel's fan-out (no fates for a receiver that is not there) until it
+        # comes back (its token again: it announces itself within a second)
+        self._gone: dict[str, int] = {}                  # agent -> until when it received
+        self._excluded: set[str] = set()
         self._first_tick_ns: int | None = None
         self._t_ns = 0                                # the latest tick (the energy figures' time)
         self.released: Counter = Counter()           # deliveries published, per receiver (this life)
@@ -243,8 +249,21 @@ class NetemNode:
         if new == self.hears:
             return False
         self.hears = new
-        self.channel.set_topology(new)
+        self._apply_topology()
         return True
+
+    def _apply_topology(self) -> None:
+        """The hears-map less the vehicles that are gone, as the channel's fan-out."""
+        self.channel.set_topology({k: v for k, v in self.hears.items() if k not in self._excluded})
+
+    def _leave_out_the_gone(self, t_tx_ns: int) -> None:
+        """Before a frame sent at ``t_tx_ns``: leave out every vehicle gone before it."""
+        out = [v for v, until in self._gone.items() if t_tx_ns >= until and v not in self._excluded]
+        if out:
+            self._excluded.update(out)
+            for v in out:
+                self._nav.pop(v, None)         # where it was is no longer where anyone is
+            self._apply_topology()
 
     def publish_topology(self, t_ns: int) -> None:
         msg = m.Topology(t_ns=t_ns, hears={k: list(v) for k, v in sorted(self.hears.items())})
@@ -257,8 +276,14 @@ class NetemNode:
                 continue
             self.members[(role, ident)] = alive
             if role == "agent" and not alive:
-                self._nav.pop(ident, None)     # where it was is no longer where anyone is
+                self._take_nav()               # its last nav came before its token went
+                track = self._nav.get(ident)
+                self._gone[ident] = track[-1][0] + self.nav_ns if track else self._joined_ns.get(ident, 0)
             elif role == "agent":
+                self._gone.pop(ident, None)
+                if ident in self._excluded:
+                    self._excluded.discard(ident)
+                    self._apply_topology()
                 # a new life counts its deliveries from 0 (it subscribes before it declares
                 # its token, so it receives every one counted from then on)
                 self.released.pop(ident, None)
@@ -304,6 +329,8 @@ class NetemNode:
             for vid, tx in pending:
                 if checked and tx.t_ns < self._horizon_used:
                     self.submitted_late += 1
+                if self._gone:
+                    self._leave_out_the_gone(tx.t_ns)
                 positions = self.positions_at(tx.t_ns, [vid, *self.channel.receivers_of(vid)])
                 for ev in self.channel.submit(vid, tx.seq, tx.t_ns, tx.frame, positions):
                     publish(events_key, m.encode(ev))

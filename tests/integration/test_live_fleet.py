@@ -69,6 +69,17 @@ def test_kill_9_a_vehicle_then_it_rejoins(live, tmp_path):
     gap = f.coordination_error(IDS)
     assert gap > 5.0                                    # it restarted from its initial state
     f.wait_for(lambda: f.coordination_error(IDS) < 0.5, 40, "auv3 to converge again")
+    # while it was gone netem gave it no fates (it did, 800 in 150 s, before): from its
+    # last nav on until it came back, nothing was routed to it, and again after
+    assert f.stop("record") == 0
+    rec = read_recording(tmp_path / "run.mcap")
+    changes = [ev for _, ev in rec.of_type(m.Membership) if ev.vehicle_id == "auv3" and ev.role == "agent"]
+    lost = next(ev.t_ns for ev in changes if ev.change == "lost")
+    back = next(ev.t_ns for ev in changes if ev.change == "joined" and ev.t_ns > lost)
+    last_nav = max(n.t_ns for _, n in rec.of_type(m.Nav) if n.vehicle_id == "auv3" and n.t_ns < lost)
+    to_auv3 = [ev.t_tx_ns for _, ev in rec.of_type(m.ChannelEvent) if ev.dst == "auv3"]
+    assert not [t for t in to_auv3 if last_nav + 100_000_000 <= t < back - 1_000_000_000]
+    assert any(t < last_nav for t in to_auv3) and any(t > back for t in to_auv3)
 
 
 def test_netem_restart_keeps_the_clock_and_coordination_resumes(live, tmp_path):
