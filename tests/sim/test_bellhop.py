@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import builtins
 import json
 import math
 import re
@@ -115,7 +114,7 @@ def _solve(fn, lo: float = 1.0, hi: float = 5000.0) -> float:
 
 
 def test_analyze_reads_a_bellhop_run_without_pelagic_and_sets_the_straight_line_beside(
-        tmp_path, monkeypatch, capsys):
+        tmp_path, monkeypatch, capsys, without_pelagic):
     """`shoal analyze` of a BELLHOP recording: no pelagic needed (the scenario is read, not
     run); ``by_range_straight_line`` is, per range bin of ``by_range``, the mean over its fates
     of 1 - PER of the straight-line chain at the fate's slant range (here recomputed from the
@@ -127,15 +126,7 @@ def test_analyze_reads_a_bellhop_run_without_pelagic_and_sets_the_straight_line_
                             "ocean.table.max_range_m=3500"])
     out = tmp_path / "run.mcap"
     run(scn, out, foxglove=False)
-
-    real = builtins.__import__
-
-    def no_pelagic(name, *a, **kw):
-        if name == "pelagic" or name.startswith("pelagic."):
-            raise ImportError("No module named 'pelagic'")
-        return real(name, *a, **kw)
-
-    monkeypatch.setattr(builtins, "__import__", no_pelagic)
+    without_pelagic()
     plots = tmp_path / "plots"
     assert main(["analyze", str(out), "--json", "--plots", str(plots)]) == 0
     report = json.loads(capsys.readouterr().out)

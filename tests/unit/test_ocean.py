@@ -3,7 +3,6 @@ the key; the table is cached, and the same bit for bit whether built or read bac
 
 from __future__ import annotations
 
-import builtins
 from pathlib import Path
 
 import numpy as np
@@ -44,15 +43,8 @@ def test_bad_ocean_exits_2_naming_the_key(tmp_path, capsys, sets, key, problem):
     assert problem in err[0]
 
 
-def test_without_pelagic_bellhop_names_the_extra(tmp_path, capsys, monkeypatch):
-    real = builtins.__import__
-
-    def no_pelagic(name, *a, **kw):
-        if name == "pelagic" or name.startswith("pelagic."):
-            raise ImportError("No module named 'pelagic'")
-        return real(name, *a, **kw)
-
-    monkeypatch.setattr(builtins, "__import__", no_pelagic)
+def test_without_pelagic_bellhop_names_the_extra(tmp_path, capsys, without_pelagic):
+    without_pelagic()
     rc, err = _cli(tmp_path, capsys)
     assert rc == 2 and len(err) == 1, err
     assert "channel.propagation" in err[0] and "pip install 'shoal[bellhop]'" in err[0]
