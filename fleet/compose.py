@@ -54,7 +54,8 @@ class Composition:
 
 
 def compose(scn: sc.Scenario, bus, *, medium: bool = False, vehicles=(), heard_by=None,
-            recorder=None, viewer=None, lead_ns: int = 0, paced: bool = False, end_ns: int | None = None,
+            recorder=None, viewer=None, lead_ns: int = 0, paced_rtf: float | None = None,
+            end_ns: int | None = None,
             flush_every_s: float = 1.0, foxglove: bool = True, foxglove_server=None,
             log=None, modem: ModemPlan | None = None) -> Composition:
     """The roles of ``scn`` on ``bus``.
@@ -64,8 +65,8 @@ def compose(scn: sc.Scenario, bus, *, medium: bool = False, vehicles=(), heard_b
     ``viz.mcap_io.McapRunWriter``; ``foxglove``: the recorder also writes Foxglove's channels
     (``viz.foxglove_bridge``); ``viewer``: a Rerun recording stream; ``foxglove_server``: a
     ``viz.foxglove_live.FoxgloveServer`` to feed instead (the Foxglove viewer); ``lead_ns``:
-    the medium's lookahead and ``paced``: a paced netem (it holds a frame until the nav that
-    places its receivers at its time is in: ``netem.node``); ``end_ns``: vehicles stop stepping there;
+    the medium's lookahead and ``paced_rtf``: a paced netem's rtf (it holds a frame until the nav
+    that places its receivers at its time is in: ``netem.node``); ``end_ns``: vehicles stop stepping there;
     ``modem``: a vehicle's virtual Micromodem (``shoal modem``), a stepped role like a vehicle.
     """
     keys = Keys(scn.fleet.name)
@@ -73,8 +74,8 @@ def compose(scn: sc.Scenario, bus, *, medium: bool = False, vehicles=(), heard_b
     dt_ns = s_to_ns(scn.clock.dt_s)
     if medium:
         channel = AcousticChannel(scn.channel, scn.hears(), scn.seed, ocean=scn.ocean)
-        comp.medium = NetemNode(channel, bus, keys, scn.hears(), dt_ns=dt_ns, lead_ns=lead_ns, paced=paced,
-                                nav_ns=s_to_ns(1.0 / scn.clock.nav_rate_hz))
+        comp.medium = NetemNode(channel, bus, keys, scn.hears(), dt_ns=dt_ns, lead_ns=lead_ns,
+                                paced_rtf=paced_rtf, nav_ns=s_to_ns(1.0 / scn.clock.nav_rate_hz))
         comp.roles.append(comp.medium)
     by_id = {v.id: v for v in scn.vehicle}
     for vid in vehicles:

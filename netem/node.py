@@ -22,13 +22,15 @@ stepped past the arrival: it will use it late).
 
 Geometry: a frame sent at t_tx sees every vehicle where its latest nav at or before t_tx
 put it, whenever that nav arrived, so the fates and delays of range-dependent channels
-do not depend on the order in which processes ran. A paced netem (``paced``) holds a frame
-until that nav is in for the sender and every live receiver (its nav comes from another
-process, often a few ms after the frame; at t = 0 a receiver had no nav at all, so the
-first broadcast was decided without its range, unlike ``shoal sim``), and releases
-nothing past a held frame's time meanwhile. A frame held ``DEFER_MAX_S`` of wall time
-(a receiver that stopped publishing nav) is decided with what is known and counted
-``positions_late``.
+do not depend on the order in which processes ran. A paced netem (``paced_rtf``) holds a
+frame until that nav is in for the sender and every live receiver (it comes from other
+processes, often a few ms after the frame; at t = 0 a receiver had no nav at all, so the
+first broadcast was decided without its range, unlike ``shoal sim``), but never past the
+frame's deadline: its time plus the channel's smallest delay, less the lookahead and
+``HOLD_MARGIN_NS``. Held that long, none of its deliveries is late; a receiver still
+silent then (cut off, stalled) is decided with its latest nav and counted
+``positions_late``. Where fates depend on one another (collisions, half-duplex, TDMA)
+nothing is released past a held frame's time meanwhile.
 
 Callbacks only enqueue (thread-safe: Zenoh calls back on its own threads). Malformed
 input is counted per kind, never raised: the medium keeps running whatever is thrown at it.
@@ -36,7 +38,6 @@ input is counted per kind, never raised: the medium keeps running whatever is th
 
 from __future__ import annotations
 
-import time
 from collections import Counter
 
 from netem.channel import AcousticChannel
@@ -49,7 +50,7 @@ from shoal.protocol import serve_schemas
 
 TOPOLOGY_PERIOD_NS = 10_000_000_000
 HISTORY_SLACK_NS = 1_000_000_000     # keep nav this far behind the horizon (a paced netem's stragglers)
-DEFER_MAX_S = 2.0                    # a paced netem holds a frame this long at most for its geometry
+HOLD_MARGIN_NS = 200_000_000         # a paced netem decides a held frame this long before it must
 
 
 class NetemNode:
@@ -60,14 +61,13 @@ class NetemNode:
     def __init__(
         self, channel: AcousticChannel, bus: Bus, keys: Keys, hears: dict[str, list[str]],
         *, dt_ns: int, lead_ns: int = 0, topology_period_ns: int = TOPOLOGY_PERIOD_NS,
-        presence: Presence | None = None, nav_ns: int | None = None, paced: bool = False,
+        presence: Presence | None = None, nav_ns: int | None = None, paced_rtf: float | None = None,
     ) -> None:
         self.channel, self.bus, self.keys = channel, bus, keys
         self.dt_ns, self.lead_ns = dt_ns, lead_ns
         self.nav_ns = nav_ns or dt_ns
-        self.paced = paced
+        self.paced = paced_rtf is not None
         self._held: list[tuple[str, m.AcommsTx]] = []   # paced: frames waiting for their geometry
-        self._held_since = 0.0
         self.positions_late = 0
         self.hears = {k: list(v) for k, v in hears.items()}
         self.channel.set_topology(self.hears)
@@ -212,16 +212,18 @@ class NetemNode:
             if keep:
                 del track[:keep]
 
-    def _geometry_known(self, incoming: list[tuple[str, m.AcommsTx]]) -> list[tuple[str, m.AcommsTx]]:
+    def _hold_until_ns(self, tx: m.AcommsTx) -> int:
+        """When a held frame must be decided for none of its deliveries to be late."""
+        return tx.t_ns + max(0, self.channel.min_delay_ns - self.lead_ns - HOLD_MARGIN_NS)
+
+    def _geometry_known(self, incoming: list[tuple[str, m.AcommsTx]], t_ns: int
+                        ) -> list[tuple[str, m.AcommsTx]]:
         """Paced: of the held frames and ``incoming``, in order of transmit time, those whose
         sender and live receivers have nav at their time's nav instant (the latest at or before
-        it: what ``shoal sim`` uses); the first that has not holds every later one back."""
-        now = time.monotonic()
-        if incoming and not self._held:
-            self._held_since = now
+        it: what ``shoal sim`` uses), or whose deadline has come; the first that is neither
+        holds every later one back (they are submitted in order of transmit time)."""
         queue = sorted(self._held + incoming, key=lambda item: (item[1].t_ns, item[0]))
         alive = self.presence.ids("agent")
-        expired = now - self._held_since > DEFER_MAX_S
         for i, (vid, tx) in enumerate(queue):
             need = tx.t_ns // self.nav_ns * self.nav_ns
             for v in (vid, *self.channel.receivers_of(vid)):
@@ -230,9 +232,8 @@ class NetemNode:
                     break
             else:
                 continue
-            if expired:                        # a receiver stopped saying where it is
+            if t_ns >= self._hold_until_ns(tx):    # a receiver still silent: decided as it is
                 self.positions_late += 1
-                self._held_since = now
                 continue
             self._held = queue[i:]
             return queue[:i]
@@ -318,9 +319,9 @@ class NetemNode:
         self._take_nav()
         pending = self.inbox.drain()
         if self.paced:
-            pending = self._geometry_known(pending)
-            if self._held:                      # nothing sent from a held frame's time on is in yet
-                known = min(known, self._held[0][1].t_ns)
+            pending = self._geometry_known(pending, t_ns)
+            if self._held and self.channel.final_horizon_ns(0) is not None:
+                known = min(known, self._held[0][1].t_ns)   # fates that a held frame may change
         if pending:
             pending.sort(key=lambda item: (item[1].t_ns, item[0]))
             # fates that depend on other frames, or the link layer's actions, which run in
@@ -352,10 +353,12 @@ class NetemNode:
         """When the next tick can release something (or the topology is due again)."""
         nxt = self.channel.next_final_ns()
         due = self._next_topology_ns
+        if self._held:
+            due = min(due, self._hold_until_ns(self._held[0][1]))
         return due if nxt is None else min(due, nxt - self.lead_ns)
 
     def has_input(self) -> bool:
-        held = self._held and (len(self._nav_in) or time.monotonic() - self._held_since > DEFER_MAX_S)
+        held = self._held and len(self._nav_in)
         return bool(len(self.inbox) or len(self.control) or self.presence.has_changes() or held)
 
     def heartbeat(self, t_ns: int) -> None:

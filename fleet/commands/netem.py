@@ -70,7 +70,7 @@ def run(args) -> int:
     end_ns = s_to_ns(scn.clock.duration_s) if (args.exit_at_end or lockstep) else None
     with live_session(args) as (bus, stop):
         lead_ns = 0 if lockstep else int(args.lookahead_ms * 1e6 * args.rtf)
-        comp = compose(scn, bus, medium=True, lead_ns=lead_ns, paced=not lockstep)
+        comp = compose(scn, bus, medium=True, lead_ns=lead_ns, paced_rtf=None if lockstep else args.rtf)
         channel = comp.medium.channel
         log(f"netem: fleet {scn.fleet.name}, rtf {rtf_text(args.rtf)}, listening on "
             f"{', '.join(zenoh_settings(args).listen)}")
