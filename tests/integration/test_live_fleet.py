@@ -202,18 +202,24 @@ def test_paced_range_dependent_fates_equal_the_in_process_run_from_t_0(live, tmp
     assert "positions_late" not in " ".join(f.log("netem").split("fidelity")[1:])
 
 
-def test_netem_and_recorder_exit_by_themselves_at_the_end(live, tmp_path):
-    """--exit-at-end (what the compose fleet uses): every process ends on its own, the file
-    is finished and holds the whole run, the agents' final stats included."""
-    out = tmp_path / "end.mcap"
-    f = live(rtf=50.0, sets=["clock.duration_s=60"])
+def run_to_the_end(f, out, *agent_args: str):
+    """netem and the recorder with --exit-at-end, the agents with ``agent_args``; every process
+    must end by itself, with exit code 0."""
     f.start_netem("--wait-for", "recorder", "--exit-at-end")
     f.spawn("record", ["record", "-s", str(PAPER), "-o", str(out), "-e", f.endpoint, *f.sets,
                        "--exit-at-end"])
     for v in IDS:
-        f.start_agent(v)
+        f.start_agent(v, *agent_args)
     for name in ("netem", "record", *IDS):
         assert f.procs[name].wait(timeout=60) == 0, f.log(name)
+    return f
+
+
+def test_netem_and_recorder_exit_by_themselves_at_the_end(live, tmp_path):
+    """--exit-at-end (what the compose fleet uses): every process ends on its own, the file
+    is finished and holds the whole run, the agents' final stats included."""
+    out = tmp_path / "end.mcap"
+    f = run_to_the_end(live(rtf=50.0, sets=["clock.duration_s=60"]), out)
     assert "netem: the run ended at t = 60 s" in f.log("netem")
     assert "record: the run ended at t = 60 s" in f.log("record")
     rec = read_recording(out)
@@ -230,14 +236,7 @@ def test_at_the_end_netem_and_recorder_wait_for_vehicles_still_running(live, tmp
     they are done. Before, both left at the end (the recorder 2 s of wall time later), and the
     last seconds of nav were lost (seen under load: 374 of 1800 nav samples recorded)."""
     out = tmp_path / "long.mcap"
-    f = live(rtf=5.0, sets=["clock.duration_s=20"])
-    f.start_netem("--wait-for", "recorder", "--exit-at-end")
-    f.spawn("record", ["record", "-s", str(PAPER), "-o", str(out), "-e", f.endpoint, *f.sets,
-                       "--exit-at-end"])
-    for v in IDS:
-        f.start_agent(v, "--duration-s", "30")
-    for name in ("netem", "record", *IDS):
-        assert f.procs[name].wait(timeout=60) == 0, f.log(name)
+    f = run_to_the_end(live(rtf=5.0, sets=["clock.duration_s=20"]), out, "--duration-s", "30")
     assert "past the end, waiting for auv1, auv2, auv3 to finish" in f.log("record")
     assert "past the end, waiting for" in f.log("netem")
     rec = read_recording(out)
