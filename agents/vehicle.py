@@ -350,9 +350,13 @@ class VehicleNode:
     stepped = True
 
     def __init__(self, vehicle: Vehicle, bus: Bus, keys: Keys, heard_by: list[str] = (),
-                 end_ns: int | None = None) -> None:
+                 end_ns: int | None = None, contain: bool = False) -> None:
         self.vehicle, self.bus, self.keys = vehicle, bus, keys
         self.id = vehicle.id
+        # hosted beside others (``shoal agent --ids``): a vehicle that stops (diverged, its
+        # plugin raised) stops alone; its token goes, so netem lets it go, and the rest go on
+        self.contain = contain
+        self.stopped: VehicleStopped | None = None
         self.heard_by = list(heard_by)
         self.end_ns = end_ns
         self.inbox = Inbox()
@@ -390,6 +394,8 @@ class VehicleNode:
 
     # -- the role ---------------------------------------------------------------------
     def due_ns(self) -> int | None:
+        if self.stopped is not None:
+            return None
         t = self.vehicle.t_ns
         return None if self.end_ns is not None and t >= self.end_ns else t
 
@@ -430,7 +436,11 @@ class VehicleNode:
         except VehicleStopped as exc:       # said on the bus (netem records it), then stop
             key = self.keys.diverged if isinstance(exc, DivergedError) else self.keys.failed
             self.bus.publish(key(self.id), m.encode(exc.msg))
-            raise
+            if not self.contain:
+                raise
+            self.stopped = exc
+            self._leave()
+            return StepOutput()
         if out.nav is not None:
             self.bus.publish(self.keys.nav(self.vehicle.id), m.encode(out.nav))
         if out.estimate is not None:
@@ -440,7 +450,8 @@ class VehicleNode:
         return out
 
     def heartbeat(self, t_ns: int) -> None:
-        self.announce(t_ns)        # a restarted netem learns whom this vehicle hears
+        if self.stopped is None:
+            self.announce(t_ns)        # a restarted netem learns whom this vehicle hears
 
     def counters(self) -> dict[str, int]:
         c = self.vehicle.counters
@@ -470,7 +481,13 @@ class VehicleNode:
         out, self._lateness = self._lateness, []
         return out
 
-    def close(self) -> None:
+    def _leave(self) -> None:
         for sub in self._subs:
             sub.undeclare()
-        self._token.undeclare()
+        self._subs = []
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+
+    def close(self) -> None:
+        self._leave()

@@ -77,7 +77,7 @@ def compose(scn: sc.Scenario, bus, *, medium: bool = False, vehicles=(), heard_b
             end_ns: int | None = None,
             flush_every_s: float = 1.0, foxglove: bool = True, foxglove_server=None,
             log=None, modem: ModemPlan | None = None, ros2: Ros2Plan | None = None,
-            secure: bool = False) -> Composition:
+            secure: bool = False, contain: bool = False) -> Composition:
     """The roles of ``scn`` on ``bus``.
 
     ``vehicles``: ids of the scenario's vehicles to run here; ``heard_by``: per id, who
@@ -89,7 +89,8 @@ def compose(scn: sc.Scenario, bus, *, medium: bool = False, vehicles=(), heard_b
     that places its receivers at its time is in: ``netem.node``); ``end_ns``: vehicles stop stepping there;
     ``modem``: a vehicle's virtual Micromodem (``shoal modem``), a stepped role like a vehicle;
     ``ros2``: the fleet as ROS 2 topics (``shoal ros2``), an observer like the viewers;
-    ``secure``: the fleet runs under ``--tls`` (``fleet.runtime_topology = "auto"`` is then closed).
+    ``secure``: the fleet runs under ``--tls`` (``fleet.runtime_topology = "auto"`` is then closed);
+    ``contain``: the vehicles share a process (``shoal agent --ids``): one that stops stops alone.
     """
     keys = Keys(scn.fleet.name)
     comp = Composition(keys)
@@ -104,7 +105,7 @@ def compose(scn: sc.Scenario, bus, *, medium: bool = False, vehicles=(), heard_b
     for vid in vehicles:
         cfg = by_id[vid]
         role = SurfaceNode(cfg, scn) if cfg.kind == "surface" else Vehicle(cfg, scn)
-        node = VehicleNode(role, bus, keys, (heard_by or {}).get(vid, ()), end_ns=end_ns)
+        node = VehicleNode(role, bus, keys, (heard_by or {}).get(vid, ()), end_ns=end_ns, contain=contain)
         comp.vehicles.append(node)
         comp.roles.append(node)
     if modem is not None:

@@ -18,14 +18,19 @@ for a metadata record between chunks, times out of order) round-trips exactly.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterator
 from itertools import chain
 
 import zstandard
-from mcap.records import ChunkIndex
+from mcap.opcode import Opcode
+from mcap.records import ChunkIndex, MessageIndex
 from mcap.writer import Writer
 
 BLOCK_BYTES = 16 * 1024
+# A Message record's head: opcode, record length, channel id, sequence, log and publish time
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIXED = 2 + 4 + 8 + 8
 # A Chunk record is opcode (1), length (8), start, end, uncompressed size (8 each),
 # CRC (4), the compression string (4 + len) and the records' length (8) before the data.
 _CHUNK_OVERHEAD = 1 + 8 + 8 + 8 + 8 + 4 + 4 + 8
@@ -159,3 +164,46 @@ class CompactIndexWriter(Writer):
             raise RuntimeError("mcap's Writer no longer keeps its chunk indexes in "
                                "_Writer__chunk_indices; viz/mcap_index.py needs updating")
         self._Writer__chunk_indices = self.chunk_indexes = PackedChunkIndexes()
+        for name in ("_Writer__statistics", "_Writer__chunk_builder", "_Writer__chunk_size"):
+            if not hasattr(self, name):
+                raise RuntimeError(f"mcap's Writer has no {name} any more; viz/mcap_index.py needs updating")
+        builder = self._Writer__chunk_builder
+        if builder is not None and not hasattr(getattr(builder, "record_writer", None), "_buffer"):
+            raise RuntimeError("mcap's ChunkBuilder changed; viz/mcap_index.py needs updating")
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        """``Writer.add_message``, the same bytes and the same bookkeeping, in one pass: the
+        record packed with one ``struct`` call into the chunk in progress (mcap's builds a
+        ``Message`` and writes it field by field: ~48 us a message, the recorder's largest
+        cost at 200 vehicles; this ~6 us, measured in bench/bench_recorder.py)."""
+        builder = self._Writer__chunk_builder
+        if builder is None:                     # unchunked: mcap's own path
+            super().add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        st = self._Writer__statistics
+        if st.message_count == 0:
+            st.message_start_time = log_time
+        elif log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        if builder.num_messages == 0:
+            builder.message_start_time = log_time
+        elif log_time < builder.message_start_time:
+            builder.message_start_time = log_time
+        if log_time > builder.message_end_time:
+            builder.message_end_time = log_time
+        index = builder.message_indices.get(channel_id)
+        if index is None:
+            index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        buf = builder.record_writer._buffer
+        index.records.append((log_time, buf.tell()))
+        builder.num_messages += 1
+        buf.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence,
+                                     log_time, publish_time))
+        buf.write(data)
+        if buf.tell() > self._Writer__chunk_size:
+            self._Writer__maybe_finalize_chunk()

@@ -415,7 +415,9 @@ class LockstepParticipant:
         return {}, 0.0
 
     def _ids(self) -> list[tuple[str, str]]:
-        return [(r.kind, r.id) for r in (*self.stepped, *self.observers)]
+        # a hosted vehicle that stopped alone (``VehicleNode.contain``) is no member any more
+        return [(r.kind, r.id) for r in (*self.stepped, *self.observers)
+                if getattr(r, "stopped", None) is None]
 
     def _report(self, t_ns: int, seq: int, final: bool = False, hello: bool = False) -> None:
         sent = self.bus.take_sent(skip=self.keys.is_lockstep)
@@ -423,10 +425,17 @@ class LockstepParticipant:
             # whoever hears a hello counts from here: what this process published while it
             # waited (re-announcements, stats) went out while no netem may have listened
             sent = {}
+        # each report says what its own participant sent, on its own keys (netem believes no
+        # more: ``_Reports._bounded``); a host's vehicles share the session, whose order on its
+        # link keeps every put before the Done that counts it
+        prefix = f"{ROOT}/{self.keys.fleet}/"
+        mine: dict[str, dict[str, int]] = {}
+        for key, n in sent.items():
+            owner = key[len(prefix):].split("/", 1)[0] if key.startswith(prefix) else ""
+            mine.setdefault(owner, {})[key] = n
         for kind, ident in self._ids():
             self.bus.publish(self.keys.done(ident), m.encode(m.Done(
-                t_ns=t_ns, seq=seq, role=kind, id=ident, sent=sent, final=final)))
-            sent = {}                 # one process, one ledger entry
+                t_ns=t_ns, seq=seq, role=kind, id=ident, sent=mine.get(ident, {}), final=final)))
 
     def _hold(self, stop, ready, what: str, ledger: Ledger | None = None) -> bool:
         """Wait (writing observers' input meanwhile) until ``ready()``; after the lease,

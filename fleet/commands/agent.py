@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import os
+import re
 from pathlib import Path
 
 from agents.vehicle import VehicleStopped
@@ -60,18 +62,65 @@ def ids_arg(text: str) -> list[str]:
     return ids
 
 
+MAX_HOSTED = 5000          # ids one --ids may name (a typo like v0..v99999 is said, not run)
+
+
+def id_range(text: str) -> list[str]:
+    """``--ids``: ids separated by commas, each an id or a range ``v0..v49`` (the same stem,
+    numbers from the first to the last; a first number written with leading zeros keeps
+    its width: ``v00..v09``)."""
+    out: list[str] = []
+    for part in (t.strip() for t in text.split(",")):
+        if not part:
+            continue
+        if ".." in part:
+            first, _, last = part.partition("..")
+            a, b = re.fullmatch(r"(.*?)(\d+)", first), re.fullmatch(r"(.*?)(\d+)", last)
+            if a is None or b is None or a.group(1) != b.group(1):
+                raise argparse.ArgumentTypeError(
+                    f"{part!r}: a range is STEM<first>..STEM<last> with the same stem, e.g. v0..v49")
+            lo, hi = int(a.group(2)), int(b.group(2))
+            if hi < lo:
+                raise argparse.ArgumentTypeError(f"{part!r}: the range ends before it starts")
+            if hi - lo + 1 + len(out) > MAX_HOSTED:
+                raise argparse.ArgumentTypeError(f"{part!r}: more than {MAX_HOSTED} ids in one process")
+            width = len(a.group(2)) if a.group(2).startswith("0") else 0
+            out.extend(f"{a.group(1)}{k:0{width}d}" for k in range(lo, hi + 1))
+        else:
+            out.append(part)
+    for i in out:
+        try:
+            check_vehicle_id(i)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    twice = sorted({i for i in out if out.count(i) > 1})
+    if twice:
+        raise argparse.ArgumentTypeError(f"named more than once: {', '.join(twice)}")
+    if not out:
+        raise argparse.ArgumentTypeError("no ids given")
+    return out
+
+
 def register(sub) -> None:
     a = sub.add_parser(
         "agent", help="one vehicle as its own process; or add a new vehicle to a running fleet",
         description="Run vehicle ID of SCENARIO on the fleet clock served by netem (paced or lockstep: "
         "it follows the fleet). To add a vehicle that is not in the scenario, give it on the command "
         "line: --path, --start and --hears at least, e.g. `shoal agent -s scenarios/paper.toml --id auv4 "
-        "--path helix --path-offset 0,0,5 --start 5,-25,10 --gamma0 60 --hears auv3 --heard-by auv3`.",
+        "--path helix --path-offset 0,0,5 --start 5,-25,10 --gamma0 60 --hears auv3 --heard-by auv3`. "
+        "With --ids, one process hosts several of the scenario's vehicles (`--ids v0..v49`): each is "
+        "still its own participant on the bus (its own keys, liveliness token, announce and Stats); "
+        "one that stops (diverged, a plugin raised) stops alone, the others go on.",
     )
     a.add_argument("--scenario", "-s", required=True, metavar="SCENARIO",
                    help="the scenario TOML the fleet runs, e.g. scenarios/paper.toml (the same file, and "
                    "--set, as every other process)")
-    a.add_argument("--id", required=True, help="vehicle id (1-8 of A-Za-z0-9_-)")
+    who = a.add_mutually_exclusive_group(required=True)
+    who.add_argument("--id", help="vehicle id (1-8 of A-Za-z0-9_-)")
+    who.add_argument("--ids", type=id_range, metavar="IDS",
+                     help="host several of the scenario's vehicles in this process: ids and ranges "
+                     "separated by commas, e.g. v0..v49 or auv1,auv3 (one Zenoh session for all: "
+                     "a session costs ~9 MB and links to every peer)")
     a.add_argument("--model", help="model preset of a new vehicle (default remus100)")
     a.add_argument("--path", help="path template of a new vehicle (a [paths] name of the scenario)")
     a.add_argument("--path-offset", type=vec3_arg, metavar="X,Y,Z", help="translation of the path [m]")
@@ -121,7 +170,38 @@ def agent_scenario(args) -> tuple[sc.Scenario, sc.VehicleCfg]:
     return scn, next(v for v in scn.vehicle if v.id == args.id)
 
 
+NEW_VEHICLE_FLAGS = ("model", "path", "path_offset", "start", "gamma0", "hears")
+
+
+def hosted_scenario(args) -> tuple[sc.Scenario, list[str]]:
+    """``--ids``: the scenario as the file says (with --set) and the ids, all in it."""
+    given = [f"--{f.replace('_', '-')}" for f in NEW_VEHICLE_FLAGS if getattr(args, f) is not None]
+    if args.heard_by:
+        given.append("--heard-by")
+    if given:
+        raise InputError(f"{' '.join(given)} add one new vehicle: use them with --id, not --ids "
+                         "(--ids hosts vehicles the scenario has)")
+    if args.tls and len(args.ids) > 1:
+        raise InputError("under --tls a process presents one vehicle's certificate and the routers let it "
+                         "speak only as that vehicle: run one `shoal agent --id` per vehicle")
+    if not Path(args.scenario).is_file():
+        raise InputError(f"scenario file {args.scenario!r} not found")
+    try:
+        scn = sc.load(args.scenario, list(args.overrides))
+    except sc.ScenarioError as exc:
+        raise InputError(f"{args.scenario}: {exc}") from None
+    missing = [i for i in args.ids if i not in scn.ids()]
+    if missing:
+        have = scn.ids()
+        shown = ", ".join(have[:8]) + (f", ... ({len(have)} in all)" if len(have) > 8 else "")
+        raise InputError(f"--ids: {', '.join(missing[:8])}{' ...' if len(missing) > 8 else ''} not in "
+                         f"{args.scenario} ({shown}); a new vehicle is added with --id and its flags")
+    return scn, list(args.ids)
+
+
 def run(args) -> int:
+    if args.ids is not None:
+        return run_hosted(args)
     scn, cfg = agent_scenario(args)
     if args.print_config:
         return print_config(scn)
@@ -147,3 +227,36 @@ def run(args) -> int:
     if out.clock_refused:
         return EXIT_CLOCK
     return EXIT_RUNTIME if out.why == "no clock" else EXIT_OK
+
+
+def run_hosted(args) -> int:
+    """Several vehicles in this process, each its own participant; the exit code says the worst."""
+    scn, ids = hosted_scenario(args)
+    if args.print_config:
+        return print_config(scn)
+    warn_before_run(scn, ids)
+    duration = args.duration_s if args.duration_s is not None else scn.clock.duration_s
+    name = f"host {ids[0]}..{ids[-1]}" if len(ids) > 2 else f"host {','.join(ids)}"
+    with live_session(args, fleet=scn.fleet.name) as (bus, stop):
+        comp = compose(scn, bus, vehicles=ids, end_ns=s_to_ns(duration), contain=True)
+        log(f"{name}: {len(ids)} vehicles in this process (pid {os.getpid()}), each its own participant")
+        try:
+            out = run_live(comp, bus, scn, stop, log, clock_timeout_s=args.clock_timeout_s,
+                           secure=bool(args.tls), where=args.netem_where)
+        finally:
+            comp.close()
+        stopped = [n for n in comp.vehicles if n.stopped is not None]
+        for node in stopped:
+            log(f"{node.id}: stopped alone: {node.stopped}")
+        why = {"end": "reached the end of the run", "signal": "stopped by a signal",
+               "no clock": "found no fleet clock", "refused": "refused the fleet clock"}.get(
+                   out.why, "stopped")
+        steps = [n.vehicle.counters.steps for n in comp.vehicles]
+        late = sum(n.frames_used_late for n in comp.vehicles)
+        log(f"{name}: {why} ({out.driver or 'no'} clock): {len(ids) - len(stopped)} of {len(ids)} vehicles "
+            f"ran, {min(steps)}-{max(steps)} steps each; {late} frames used after their arrival time")
+    if out.clock_refused:
+        return EXIT_CLOCK
+    if out.why == "no clock" or stopped:
+        return EXIT_RUNTIME
+    return EXIT_OK

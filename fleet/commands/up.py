@@ -18,6 +18,7 @@ orphans; their logs go to ``<out>.logs/<role>.log``.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import ctypes
 import os
@@ -63,6 +64,8 @@ STOP_GRACE_S = 15.0
 END_GRACE_S = 60.0          # lockstep: netem and the recorder end by themselves; this is the limit
 EXIT_INTERRUPTED = 128 + signal.SIGINT      # a run the user stopped before its end
 LOUD = (EXIT_CLOCK, EXIT_WITHOUT, EXIT_LOST, EXIT_SHORT)   # what a run says it did not do, worst first
+SOLO_MAX = 20              # shoal up --vehicles-per-process auto: one process each up to this many
+#                             vehicles (docs/performance.md: where hosting starts to win on 2 cores)
 READY_S_PER_PROCESS = 3.0   # how long netem waits for the fleet, per process (measured: 60 vehicles
 #                             on two loaded cores took ~100 s to all be there)
 BIND_ATTEMPTS = 5           # ports tried when the one chosen is taken before netem binds it
@@ -166,8 +169,50 @@ def register(sub) -> None:
     u.add_argument("--ros2-vehicle", action="append", default=[], metavar="ID",
                    help="with --ros2: a scenario vehicle a ROS 2 node drives instead of a shoal agent "
                    "(its frames on <ns>/<ID>/acomms/tx, its deliveries on <ns>/<ID>/acomms/rx; repeatable)")
+    u.add_argument("--vehicles-per-process", type=per_process_arg, default="auto", metavar="N|auto",
+                   help="vehicles hosted by one agent process (shoal agent --ids): 1 is one OS process per "
+                   f"vehicle, the emulation mode; auto (default) is 1 up to {SOLO_MAX} vehicles and beyond "
+                   "that as many processes as cores, each hosting its share (more processes than cores "
+                   "spend the run switching between them)")
     add_scenario_args(u)
     u.set_defaults(func=run)
+
+
+def per_process_arg(text: str):
+    if text == "auto":
+        return text
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 5000:
+        raise argparse.ArgumentTypeError(f"{text!r} is not auto or a whole number from 1 to 5000")
+    return n
+
+
+def agent_groups(ids: list[str], per_process, cores: int | None = None) -> list[list[str]]:
+    """The vehicles of each agent process, in scenario order: ``per_process`` a number, or
+    "auto" (one each up to ``SOLO_MAX``, else one process per core with its share)."""
+    if not ids:
+        return []
+    if per_process == "auto":
+        if len(ids) <= SOLO_MAX:
+            per_process = 1
+        else:
+            procs = max(1, cores if cores is not None else (os.cpu_count() or 1))
+            per_process = -(-len(ids) // procs)
+    return [ids[i:i + per_process] for i in range(0, len(ids), per_process)]
+
+
+def group_name(group: list[str]) -> str:
+    """A process's name (its log file): the vehicle's id, or ``host-<first>`` for a host."""
+    return group[0] if len(group) == 1 else f"host-{group[0]}"
+
+
+def group_argv(group: list[str]) -> list[str]:
+    if len(group) == 1:
+        return ["--id", group[0]]
+    return ["--ids", ",".join(group)]
 
 
 class Status:
@@ -335,7 +380,9 @@ def run(args) -> int:
     waits = ["--require", "recorder"] + (["--wait-for", "viewer"] if view or foxglove or ros2 else [])
     # every process starts at once: on two cores 60 of them take a minute or more to import and
     # say they are there, and one that comes after the start is not in the run from t = 0
-    waits += ["--ready-timeout-s", f"{max(30.0, READY_S_PER_PROCESS * (len(scn.vehicle) + 2)):g}"]
+    agents = [v.id for v in scn.vehicle if v.id not in args.ros2_vehicle]
+    groups = agent_groups(agents, args.vehicles_per_process)
+    waits += ["--ready-timeout-s", f"{max(30.0, READY_S_PER_PROCESS * (len(groups) + 2)):g}"]
     try:
         endpoint, why = _start_netem(spawn, children, logs, args, lambda ep: [
             "netem", "-s", args.scenario, "--rtf", rtf_text(args.rtf), "-l", ep, *waits, *sets])
@@ -354,10 +401,13 @@ def run(args) -> int:
         driven = [a for v in args.ros2_vehicle for a in ("--vehicle", v)]
         spawn("ros2", ["ros2", "-s", args.scenario, "-e", endpoint, "--ros-listen",
                        f"tcp/127.0.0.1:{args.ros2_port}", *driven, *sets])
-    agents = [v.id for v in scn.vehicle if v.id not in args.ros2_vehicle]
-    for v in agents:
-        spawn(v, ["agent", "-s", args.scenario, "--id", v, "-e", endpoint, *sets])
-    print(f"shoal up: fleet {scn.fleet.name}, {len(agents)} vehicles, rtf {rtf_text(args.rtf)}"
+    procs = [group_name(g) for g in groups]
+    for g, name in zip(groups, procs, strict=True):
+        spawn(name, ["agent", "-s", args.scenario, *group_argv(g), "-e", endpoint, *sets])
+    auto = f"; more than {SOLO_MAX}: one process per core" if args.vehicles_per_process == "auto" else ""
+    hosted = (f" in {len(groups)} agent processes (up to {len(groups[0])} vehicles each{auto}; "
+              "--vehicles-per-process chooses)") if len(groups) < len(agents) else ""
+    print(f"shoal up: fleet {scn.fleet.name}, {len(agents)} vehicles{hosted}, rtf {rtf_text(args.rtf)}"
           f"{' (lockstep)' if lockstep else ''}, netem on {endpoint}"
           f"{f' ({why}: took a free one)' if why else ''}; logs in {logs}/", file=sys.stderr)
     found = runtime.entry_path(children["netem"].pid)
@@ -390,7 +440,7 @@ def run(args) -> int:
         bus.subscribe(f"shoal/{scn.fleet.name}/*/stats", status.on_stats)
         last_print = 0.0
         while not stop.is_set():
-            if all(children[a].poll() is not None for a in agents):
+            if all(children[a].poll() is not None for a in procs):
                 break
             for name in ("netem", "record"):       # the viewer is optional: not in this list
                 code = children[name].poll()
@@ -418,7 +468,7 @@ def run(args) -> int:
                           file=sys.stderr)
         # the viewer and the recorder before netem: they finish their files
         viewers = (["view"] if view else []) + (["foxglove"] if foxglove else []) + (["ros2"] if ros2 else [])
-        for name in agents + viewers + ["record", "netem"]:
+        for name in procs + viewers + ["record", "netem"]:
             p = children[name]
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)

@@ -67,7 +67,7 @@ def write_stream(writer_cls, *, flush_every: int, n: int = 30_000) -> bytes:
     rng = random.Random(3)
     for k in range(n):
         cid = chans[k % 3] if rng.random() < 0.8 else rng.choice(chans)
-        t = 1_000_000_000_000 + k * 21_739_130
+        t = 1_000_000_000_000 + k * 21_739_130 - rng.choice([0] * 9 + [5_000_000_000])   # some out of order
         w.add_message(cid, t, b'{"t_ns": %d, "x": %f}' % (t, rng.random()), t, k)
         if k % flush_every == flush_every - 1:
             w.flush()
