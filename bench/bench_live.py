@@ -14,8 +14,14 @@ Prints, each next to a baseline measured in the same run:
    relay (a process that republishes what it receives) over the same loopback.
 4. Pacing jitter (steps started late; harmless) of 3 vehicles + netem + recorder at rising rtf.
 5. Twenty vehicles at rtf 1: CPU and resident memory per agent, late steps.
+6. Fleets of 30, 60 and 200 vehicles (``--sizes``; 1000 is the issue's moonshot) in lockstep,
+   200 s each, beside `shoal sim --no-record` of the same scenario in the same run: vehicles
+   hosted (``--vehicles-per-process auto``: one process per core beyond 5 a core) and, up to
+   60, one process per vehicle; CPU seconds of each kind of process, resident memory per
+   hosted vehicle (a host's peak RSS minus an interpreter's, over its vehicles), and
+   nav and fates equal to `shoal sim`.
 
-Usage: python bench/bench_live.py [--quick] [--only NAME]
+Usage: python bench/bench_live.py [--quick] [--only NAME] [--sizes 30,60,200]
 """
 
 from __future__ import annotations
@@ -352,16 +358,95 @@ def bench_twenty(tmp: Path, quick: bool) -> None:
           f"late steps {late} of {steps} ({late / max(steps, 1) * 100:.2f} %)")
 
 
+def _up_measured(scenario: Path, duration_s: float, out: Path, per_process) -> dict:
+    """``shoal up --rtf max``, sampling every child's CPU and RSS twice a second (a child's
+    last sample is taken within half a second of its exit)."""
+    argv = [*CLI, "up", str(scenario), "--rtf", "max", "--duration-s", str(duration_s), "--out", str(out),
+            "--no-analyze", "--no-view", "--vehicles-per-process", str(per_process)]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    seen: dict[int, tuple[str, float, int, int]] = {}      # pid -> role, cpu, peak rss, vehicles
+    while proc.poll() is None:
+        for p in Path("/proc").iterdir():
+            if not p.name.isdigit():
+                continue
+            try:
+                cmd = [c.decode() for c in (p / "cmdline").read_bytes().split(b"\0")]
+                if str(scenario) not in cmd or "fleet.cli" not in cmd or "up" in cmd[:4]:
+                    continue
+                cpu, rss = _proc_cpu_rss(int(p.name))
+            except (OSError, IndexError, ValueError):
+                continue
+            role = cmd[cmd.index("fleet.cli") + 1]
+            n = len(cmd[cmd.index("--ids") + 1].split(",")) if "--ids" in cmd else 1
+            old = seen.get(int(p.name))
+            seen[int(p.name)] = (role, cpu, max(rss, old[2] if old else 0), n)
+        time.sleep(0.5)
+    err = proc.stderr.read()
+    whole = time.perf_counter() - t0
+    cpu: dict[str, float] = {}
+    for role, c, _, _ in seen.values():
+        cpu[role] = cpu.get(role, 0.0) + c
+    hosts = [(rss, n) for role, _, rss, n in seen.values() if role == "agent"]
+    return {"rc": proc.returncode, "err": err, "whole_s": whole, "cpu": cpu, "hosts": hosts,
+            "agents": len(hosts)}
+
+
+def _interpreter_rss() -> int:
+    """Resident memory of a process that has imported a vehicle's modules and opened nothing."""
+    code = ("import agents.vehicle, fleet.clocks.process, shoal.zbus, zenoh;"
+            "print([l for l in open('/proc/self/status') if l.startswith('VmRSS')][0].split()[1])")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True)
+    return int(res.stdout) * 1024
+
+
+def bench_fleets(tmp: Path, quick: bool, sizes=(30, 60, 200)) -> None:
+    import os
+
+    print("\n== 6. fleets in lockstep, hosted and one process per vehicle, beside shoal sim ==")
+    dur = 50.0 if quick else 200.0
+    base_rss = _interpreter_rss()
+    print(f"  load {os.getloadavg()[0]:.1f}; a bare vehicle process (imports, no session): "
+          f"{base_rss / 2**20:.1f} MB resident")
+    for n in sizes:
+        scenario = write_fleet_toml(n, tmp / f"fleet{n}.toml")
+        sim_bare = sim_wall_s(scenario, dur)
+        ref = tmp / f"ref{n}.mcap"
+        sim_wall_s(scenario, dur, ref)
+        want = samples(ref)
+        for per in ("auto", 1) if n <= 60 else ("auto",):
+            out = tmp / f"fleet{n}-{per}.mcap"
+            r = _up_measured(scenario, dur, out, per)
+            if r["rc"] != 0:
+                print(f"  {n} vehicles, --vehicles-per-process {per}: shoal up failed ({r['rc']}): "
+                      f"{r['err'][-400:]}")
+                continue
+            run_s = lockstep_run_s(out)
+            equal = samples(out) == want
+            cpu = ", ".join(f"{k} {v:.1f} s" for k, v in sorted(r["cpu"].items(), key=lambda kv: -kv[1]))
+            per_vehicle = ""
+            if per == "auto" and r["agents"] < n:
+                mb = [(rss - base_rss) / nv / 2**20 for rss, nv in r["hosts"] if nv > 1]
+                per_vehicle = f"; {max(mb):.2f} MB resident per hosted vehicle (worst host)"
+            print(f"  {n:4d} vehicles, {r['agents']:3d} agent processes: lockstep run {run_s:7.2f} s = "
+                  f"{run_s / sim_bare:.2f}x shoal sim --no-record ({sim_bare:.2f} s); whole shoal up "
+                  f"{r['whole_s']:.1f} s; CPU {cpu}{per_vehicle}; equal to sim: {equal}; "
+                  f"load {os.getloadavg()[0]:.1f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--only", choices=("lockstep", "fidelity", "lateness", "hop", "rtf", "twenty"))
+    ap.add_argument("--only", choices=("lockstep", "fidelity", "lateness", "hop", "rtf", "twenty", "fleets"))
+    ap.add_argument("--sizes", default="30,60,200", help="fleet sizes of section 6 (default 30,60,200)")
     args = ap.parse_args()
+    sizes = tuple(int(x) for x in args.sizes.split(","))
     with tempfile.TemporaryDirectory() as tmp:
         t = Path(tmp)
         for name, fn in (("lockstep", bench_lockstep), ("fidelity", bench_paced_fidelity),
                          ("lateness", bench_lateness), ("hop", bench_hop), ("rtf", bench_rtf),
-                         ("twenty", bench_twenty)):
+                         ("twenty", bench_twenty),
+                         ("fleets", lambda t, q: bench_fleets(t, q, sizes))):
             if args.only in (None, name):
                 fn(t, args.quick)
 

@@ -182,17 +182,13 @@ class CompactIndexWriter(Writer):
             super().add_message(channel_id, log_time, data, publish_time, sequence)
             return
         st = self._Writer__statistics
-        if st.message_count == 0:
-            st.message_start_time = log_time
-        elif log_time < st.message_start_time:
+        if st.message_count == 0 or log_time < st.message_start_time:
             st.message_start_time = log_time
         if log_time > st.message_end_time:
             st.message_end_time = log_time
         st.channel_message_counts[channel_id] += 1
         st.message_count += 1
-        if builder.num_messages == 0:
-            builder.message_start_time = log_time
-        elif log_time < builder.message_start_time:
+        if builder.num_messages == 0 or log_time < builder.message_start_time:
             builder.message_start_time = log_time
         if log_time > builder.message_end_time:
             builder.message_end_time = log_time

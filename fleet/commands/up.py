@@ -64,8 +64,10 @@ STOP_GRACE_S = 15.0
 END_GRACE_S = 60.0          # lockstep: netem and the recorder end by themselves; this is the limit
 EXIT_INTERRUPTED = 128 + signal.SIGINT      # a run the user stopped before its end
 LOUD = (EXIT_CLOCK, EXIT_WITHOUT, EXIT_LOST, EXIT_SHORT)   # what a run says it did not do, worst first
-SOLO_MAX = 20              # shoal up --vehicles-per-process auto: one process each up to this many
-#                             vehicles (docs/performance.md: where hosting starts to win on 2 cores)
+SOLO_PER_CORE = 5          # --vehicles-per-process auto: one process each up to this many vehicles a
+#                             core. Measured on 2 cores (lockstep, 200 s, load 5-10): 10 vehicles 4.4 s
+#                             one each against 5.1 s in two hosts; 20 vehicles 9.6 s against 7.6 s
+SOLO_MAX = SOLO_PER_CORE * (os.cpu_count() or 1)
 READY_S_PER_PROCESS = 3.0   # how long netem waits for the fleet, per process (measured: 60 vehicles
 #                             on two loaded cores took ~100 s to all be there)
 BIND_ATTEMPTS = 5           # ports tried when the one chosen is taken before netem binds it
@@ -171,9 +173,9 @@ def register(sub) -> None:
                    "(its frames on <ns>/<ID>/acomms/tx, its deliveries on <ns>/<ID>/acomms/rx; repeatable)")
     u.add_argument("--vehicles-per-process", type=per_process_arg, default="auto", metavar="N|auto",
                    help="vehicles hosted by one agent process (shoal agent --ids): 1 is one OS process per "
-                   f"vehicle, the emulation mode; auto (default) is 1 up to {SOLO_MAX} vehicles and beyond "
-                   "that as many processes as cores, each hosting its share (more processes than cores "
-                   "spend the run switching between them)")
+                   f"vehicle, the emulation mode; auto (default) is 1 up to {SOLO_PER_CORE} vehicles a core "
+                   f"({SOLO_MAX} here) and beyond that as many processes as cores, each hosting its share "
+                   "(more processes than cores spend the run switching between them)")
     add_scenario_args(u)
     u.set_defaults(func=run)
 
@@ -192,15 +194,12 @@ def per_process_arg(text: str):
 
 def agent_groups(ids: list[str], per_process, cores: int | None = None) -> list[list[str]]:
     """The vehicles of each agent process, in scenario order: ``per_process`` a number, or
-    "auto" (one each up to ``SOLO_MAX``, else one process per core with its share)."""
+    "auto" (one each up to ``SOLO_PER_CORE`` a core, else one process per core with its share)."""
     if not ids:
         return []
     if per_process == "auto":
-        if len(ids) <= SOLO_MAX:
-            per_process = 1
-        else:
-            procs = max(1, cores if cores is not None else (os.cpu_count() or 1))
-            per_process = -(-len(ids) // procs)
+        procs = max(1, cores if cores is not None else (os.cpu_count() or 1))
+        per_process = 1 if len(ids) <= SOLO_PER_CORE * procs else -(-len(ids) // procs)
     return [ids[i:i + per_process] for i in range(0, len(ids), per_process)]
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -206,7 +207,9 @@ def test_lockstep_runs_the_link_layer_as_shoal_sim(tmp_path):
 def test_sixty_vehicles_in_lockstep_equal_shoal_sim(tmp_path):
     """Issue 23, item 8: at 60 processes on two cores netem used to give up on slow but live
     participants after 5 s (16 windows in 200 s), and 1 s leases lost live processes' tokens
-    under the load (17 of 61 in a 20 s run). A live one is now waited for; equality holds."""
+    under the load (17 of 61 in a 20 s run). A live one is now waited for; equality holds.
+    ``shoal up`` now hosts the 60 in one process per core (``--vehicles-per-process auto``);
+    60 processes are still what ``--vehicles-per-process 1`` runs (bench/bench_live.py)."""
     sys.path.insert(0, str(ROOT / "bench"))
     from fleets import write_fleet_toml
 
@@ -217,6 +220,8 @@ def test_sixty_vehicles_in_lockstep_equal_shoal_sim(tmp_path):
     assert nav_samples(live) == nav_samples(ref)
     assert fates(live) and fates(live) == fates(ref)
     assert "going on without" not in netem_log and "is gone" not in netem_log
+    hosts = sorted(p.name for p in (tmp_path / "up.logs").glob("host-*.log"))
+    assert hosts == ["host-v0.log", "host-v30.log"] or (os.cpu_count() or 1) != 2
 
 
 def test_forged_dones_and_nav_in_a_lockstep_run_are_refused_or_said(live, tmp_path):

@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from fleet.commands.agent import id_range
-from fleet.commands.up import SOLO_MAX, agent_groups, group_argv, group_name, per_process_arg
+from fleet.commands.up import SOLO_PER_CORE, agent_groups, group_argv, group_name, per_process_arg
 from tests.conftest import PAPER, ROOT
 
 
@@ -33,7 +33,9 @@ def test_bad_ids_are_refused_saying_why(text, said):
 
 def test_a_fleet_is_split_one_per_process_up_to_solo_max_then_one_process_per_core():
     ids = [f"v{i}" for i in range(200)]
-    assert agent_groups(ids[:SOLO_MAX], "auto", cores=2) == [[v] for v in ids[:SOLO_MAX]]
+    solo = 2 * SOLO_PER_CORE
+    assert agent_groups(ids[:solo], "auto", cores=2) == [[v] for v in ids[:solo]]
+    assert [len(g) for g in agent_groups(ids[:solo + 1], "auto", cores=2)] == [6, 5]
     groups = agent_groups(ids, "auto", cores=2)
     assert [len(g) for g in groups] == [100, 100] and sum(groups, []) == ids
     assert [len(g) for g in agent_groups(ids[:7], 3)] == [3, 3, 1]
