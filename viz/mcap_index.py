@@ -31,6 +31,18 @@ BLOCK_BYTES = 16 * 1024
 # A Message record's head: opcode, record length, channel id, sequence, log and publish time
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _MESSAGE_FIXED = 2 + 4 + 8 + 8
+_INDEX_HEAD = struct.Struct("<BQHI")     # opcode, record length, channel id, records' byte length
+
+
+class _PackedMessageIndex(MessageIndex):
+    """mcap's ``MessageIndex``, written with one ``struct`` call for all its entries (mcap's
+    writes each time and offset apart: two calls an entry, at every chunk's end)."""
+
+    def write(self, stream) -> None:
+        n = len(self.records)
+        stream.write(_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + 16 * n, self.channel_id, 16 * n))
+        if n:
+            stream.write(struct.pack(f"<{2 * n}Q", *(v for rec in self.records for v in rec)))
 # A Chunk record is opcode (1), length (8), start, end, uncompressed size (8 each),
 # CRC (4), the compression string (4 + len) and the records' length (8) before the data.
 _CHUNK_OVERHEAD = 1 + 8 + 8 + 8 + 8 + 4 + 4 + 8
@@ -194,7 +206,8 @@ class CompactIndexWriter(Writer):
             builder.message_end_time = log_time
         index = builder.message_indices.get(channel_id)
         if index is None:
-            index = builder.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            index = _PackedMessageIndex(channel_id=channel_id, records=[])
+            builder.message_indices[channel_id] = index
         buf = builder.record_writer._buffer
         index.records.append((log_time, buf.tell()))
         builder.num_messages += 1
