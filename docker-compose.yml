@@ -10,6 +10,11 @@
 #   agent   (profile "extra") add a vehicle at run time:
 #             docker compose run --rm agent --id auv4 --path helix --path-offset 0,0,5 \
 #               --start 5,-25,10 --gamma0 60 --hears auv3 --heard-by auv3
+#   fleet   (profile "hosted") the scenario's vehicles hosted together in one container
+#             (shoal agent --ids), in place of auv1-3; for a larger fleet, one such container
+#             per share, each with its own ids:
+#             SHOAL_IDS=auv1..auv3 docker compose --profile hosted up netem record view fleet
+#             docker compose run -d --rm agent --ids v50..v99      # a second share
 #   analyze (profile "tools") the metrics of a recording, without Python on the host:
 #             docker compose run --rm analyze /runs/paper.mcap [--plots /runs/paper-plots]
 #
@@ -20,6 +25,7 @@
 #   SHOAL_RTF       real-time factor (default 5: the paper's 1000 s in 3 min 20 s)
 #   SHOAL_OPTS      extra options for every process, e.g. "--set clock.duration_s=300"
 #   SHOAL_RUN       recording name (default paper)
+#   SHOAL_IDS       the vehicles the "fleet" service hosts (profile hosted; default auv1..auv3)
 #   SHOAL_PLUGINS   a host folder of plugin modules, mounted on every container's PYTHONPATH
 #                   (default ./examples/plugins), e.g. SHOAL_OPTS="--set
 #                   coordination.law=shoal_saturated:SaturatedConsensus" (docs/EXTENDING.md)
@@ -152,6 +158,14 @@ services:
     <<: *vehicle
     command: >-
       -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --id auv3
+      -e tcp/netem:7447 -l tcp/0.0.0.0:7447
+
+  # several vehicles in one container, each its own participant on the bus (shoal agent --ids)
+  fleet:
+    <<: *vehicle
+    profiles: [hosted]
+    command: >-
+      -s scenarios/${SHOAL_SCENARIO:-paper.toml} ${SHOAL_OPTS:-} --ids ${SHOAL_IDS:-auv1..auv3}
       -e tcp/netem:7447 -l tcp/0.0.0.0:7447
 
   # the fleet as a ROS 2 node; its ROS side published on the host's loopback only

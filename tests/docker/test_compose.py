@@ -230,3 +230,22 @@ def test_a_plugin_in_a_mounted_folder_runs_in_every_vehicle_container(fleet, tmp
     # the same law (paced in containers: equal unless a frame was used late, then within 1e-3)
     assert all(abs(live[v] - sim[v]) < 1e-3 for v in IDS), (live, sim)
     assert max(live.values()) - min(live.values()) < 0.1
+
+
+def test_the_hosted_fleet_runs_the_scenarios_vehicles_in_one_container(fleet, tmp_path):
+    """Profile "hosted": auv1-3 in one container (shoal agent --ids), each its own participant:
+    netem waits for each by its own token, each publishes its own nav, announce and Stats."""
+    c = fleet(rtf=20.0, opts="--set clock.duration_s=60", runs=tmp_path / "runs",
+              env={"SHOAL_IDS": "auv1..auv3"})
+    c("--profile", "hosted", "up", "-d", "netem", "record", "fleet")
+    assert c.wait_exit("record", timeout_s=60 / 20 + 240) == 0, c.logs("record")
+    assert c.wait_exit("fleet", timeout_s=60) == 0, c.logs("fleet")
+    host = c.logs("fleet")
+    assert "host auv1..auv3: 3 vehicles in this process" in host
+    assert "3 of 3 vehicles ran, 1200-1200 steps each" in host
+    rec = read_recording(c.recording)
+    assert not rec.truncated
+    for v in IDS:
+        assert sum(1 for _, n in rec.of_type(m.Nav) if n.vehicle_id == v) == 600, v
+    assert {a.vehicle_id for _, a in rec.of_type(m.Announce)} == set(IDS)
+    assert {s.id for _, s in rec.of_type(m.Stats) if s.final} >= set(IDS)
