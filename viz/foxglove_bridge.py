@@ -85,6 +85,7 @@ def encode(message: dict) -> bytes:
 
 
 _encoder = msgspec.json.Encoder()
+_DROP_SIZE = {"x": 0.5, "y": 0.5, "z": 0.5}
 
 
 # -- Foxglove's value types ------------------------------------------------------------------
@@ -102,6 +103,10 @@ def _quat(xyzw) -> dict:
     return {"x": round(x, 6), "y": round(y, 6), "z": round(z, 6), "w": round(w, 6)}
 
 
+# What is drawn the same every time is built once and shared between messages: the bridge's
+# messages are only ever encoded, never changed (``coalesce`` merges into new lists), and the
+# empty lists are tuples. At 200 vehicles the Foxglove channels were half the recorder's CPU.
+@cache
 def _colour(rgb, a: float = 1.0) -> dict:
     return {"r": round(rgb[0] / 255, 3), "g": round(rgb[1] / 255, 3), "b": round(rgb[2] / 255, 3), "a": a}
 
@@ -110,9 +115,13 @@ def _pose(position=(0.0, 0.0, 0.0), xyzw=(0.0, 0.0, 0.0, 1.0)) -> dict:
     return {"position": _vec(position), "orientation": _quat(xyzw)}
 
 
+_ORIGIN = _pose()
+_NONE = ()
+
+
 def _line(points, rgb, thickness_m: float) -> dict:
-    return {"type": 0, "pose": _pose(), "thickness": thickness_m, "scale_invariant": False,
-            "points": [_vec(p) for p in points], "color": _colour(rgb), "colors": [], "indices": []}
+    return {"type": 0, "pose": _ORIGIN, "thickness": thickness_m, "scale_invariant": False,
+            "points": [_vec(p) for p in points], "color": _colour(rgb), "colors": _NONE, "indices": _NONE}
 
 
 def entity(t_ns: int, frame_id: str, eid: str, lifetime_ns: int = 0, *, frame_locked: bool = False,
@@ -122,8 +131,10 @@ def entity(t_ns: int, frame_id: str, eid: str, lifetime_ns: int = 0, *, frame_lo
     return {"timestamp": _time(t_ns), "frame_id": frame_id, "id": eid,
             "lifetime": _time(lifetime_ns), "frame_locked": frame_locked,
             "metadata": [{"key": k, "value": v} for k, v in (metadata or {}).items()],
-            **{kind: primitives.get(kind, []) for kind in
-               ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")}}
+            **{kind: primitives.get(kind, _NONE) for kind in _PRIMITIVES}}
+
+
+_PRIMITIVES = ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models")
 
 
 def scene_update(*entities: dict) -> dict:
@@ -222,7 +233,8 @@ class FoxgloveBridge(Feeder):
                                                 metadata={"seq": str(ev.seq)})), ev.t_ns)]
         if dst is None:
             return []
-        sphere = {"pose": _pose(dst), "size": _vec((0.5, 0.5, 0.5)), "color": _colour(DROP_COLOUR, 0.8)}
+        sphere = {"pose": {"position": _vec(dst), "orientation": _ORIGIN["orientation"]}, "size": _DROP_SIZE,
+                  "color": _colour(DROP_COLOUR, 0.8)}
         return [(DROPS, scene_update(entity(ev.t_ns, WORLD, link, FRAME_LIFETIME_NS, spheres=[sphere],
                                             metadata={"reason": ev.reason or "", "seq": str(ev.seq)})),
                  ev.t_ns)]
