@@ -320,24 +320,11 @@ def zenoh_settings(args, access_control: dict | None = None, connect: list[str] 
                          access_control=access_control)
 
 
-@contextlib.contextmanager
-def live_session(args, access_control: dict | None = None, fleet: str | None = None):
-    """Open the bus (counting and waking: ``shoal.bus.TrackedBus``), turn SIGINT/SIGTERM
-    into a stop event, close everything on exit (Zenoh's threads would otherwise keep
-    the process alive). ``fleet``: a follower's fleet, to find its netem on this machine
-    when no ``--connect`` is given (``netem_connect``)."""
-    from shoal.bus import TrackedBus
+def _open_bus(settings):
     from shoal.zbus import BusConfigError, ZenohBus
 
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    connect, args.netem_where = netem_connect(args, fleet)
-    if "running here" in args.netem_where:
-        log(f"netem {args.netem_where}")
-    settings = zenoh_settings(args, access_control, connect)
     try:
-        bus = TrackedBus(ZenohBus(settings))
+        return ZenohBus(settings)
     except BusConfigError as exc:
         if "Address already in use" in str(exc):
             raise InputError(f"cannot listen on {', '.join(settings.listen)}: the port is taken (another "
@@ -347,6 +334,40 @@ def live_session(args, access_control: dict | None = None, fleet: str | None = N
             raise InputError(f"{exc} (is the router there, and does it take this fleet's certificates? "
                              "a client needs its router up first)") from None
         raise InputError(str(exc)) from None
+
+
+@contextlib.contextmanager
+def live_session(args, access_control: dict | None = None, fleet: str | None = None, hosted=()):
+    """Open the bus (counting and waking: ``shoal.bus.TrackedBus``), turn SIGINT/SIGTERM
+    into a stop event, close everything on exit (Zenoh's threads would otherwise keep
+    the process alive). ``fleet``: a follower's fleet, to find its netem on this machine
+    when no ``--connect`` is given (``netem_connect``). ``hosted``: the vehicle ids of a host
+    in client mode, each given its own session (``shoal.bus.RoutedBus``)."""
+    from shoal.bus import TrackedBus
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    connect, args.netem_where = netem_connect(args, fleet)
+    if "running here" in args.netem_where:
+        log(f"netem {args.netem_where}")
+    if hosted:
+        # one client session a vehicle (each its own certificate under --tls): ~0.3 MB each
+        # through a router, where a peer session costs ~9 MB and a link to every peer
+        from shoal.bus import RoutedBus
+
+        buses: dict = {}
+        try:
+            for vid in hosted:
+                buses[vid] = _open_bus(zenoh_settings(
+                    argparse.Namespace(**{**vars(args), "_tls_id": vid}), access_control, connect))
+        except InputError:
+            for b in buses.values():
+                b.close()
+            raise
+        bus = TrackedBus(RoutedBus(buses, buses[hosted[0]], fleet))
+    else:
+        bus = TrackedBus(_open_bus(zenoh_settings(args, access_control, connect)))
     stop_wakes = threading.Thread(target=lambda: (stop.wait(), bus.wake.set()), daemon=True)
     stop_wakes.start()
     try:

@@ -303,3 +303,55 @@ class Ledger:
         """Stop waiting for messages that will not come (a lease ran out)."""
         for key, n in missing.items():
             self.expected[key] -= n
+
+
+class RoutedBus:
+    """Several vehicles' own sessions as one ``Bus`` (``shoal agent --ids`` as a client, and
+    under ``--tls``, where each vehicle presents its own certificate and the routers let it
+    speak only as itself): what names a hosted vehicle goes on that vehicle's session (its
+    keys, its liveliness token, its lockstep report, its clock answer, its subscriptions),
+    the rest (the fleet's window, topology, progress, the clock's question) on ``common``.
+    One session's puts keep their order on its link, so each vehicle's report still comes
+    after everything it counts."""
+
+    def __init__(self, buses: dict, common, fleet: str) -> None:
+        self.buses, self.common = dict(buses), common
+        self._prefix = f"shoal/{fleet}/"
+
+    def owner(self, key: str):
+        if not key.startswith(self._prefix):
+            return self.common
+        parts = key[len(self._prefix):].split("/")
+        ident = parts[0]
+        if ident in ("alive", "lockstep", "clock") and len(parts) >= 2:
+            ident = parts[-1]
+        return self.buses.get(ident, self.common)
+
+    def publish(self, key: str, payload: bytes) -> None:
+        self.owner(key).publish(key, payload)
+
+    def subscribe(self, keyexpr: str, callback: Callback, on_gap: GapCallback | None = None):
+        return self.owner(keyexpr).subscribe(keyexpr, callback, on_gap)
+
+    def declare_token(self, key: str):
+        return self.owner(key).declare_token(key)
+
+    def subscribe_liveliness(self, keyexpr: str, callback: LivelinessCallback):
+        return self.common.subscribe_liveliness(keyexpr, callback)
+
+    def serve(self, key: str, reply):
+        return self.owner(key).serve(key, reply)
+
+    def query(self, key: str, timeout_s: float = 1.0) -> list[bytes]:
+        return self.common.query(key, timeout_s)
+
+    def query_keyed(self, key: str, timeout_s: float = 1.0):
+        return self.common.query_keyed(key, timeout_s)
+
+    @property
+    def callback_errors(self) -> int:
+        return sum(getattr(b, "callback_errors", 0) for b in {*self.buses.values(), self.common})
+
+    def close(self) -> None:
+        for bus in {*self.buses.values(), self.common}:
+            bus.close()

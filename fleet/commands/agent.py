@@ -119,8 +119,9 @@ def register(sub) -> None:
     who.add_argument("--id", help="vehicle id (1-8 of A-Za-z0-9_-)")
     who.add_argument("--ids", type=id_range, metavar="IDS",
                      help="host several of the scenario's vehicles in this process: ids and ranges "
-                     "separated by commas, e.g. v0..v49 or auv1,auv3 (one Zenoh session for all: "
-                     "a session costs ~9 MB and links to every peer)")
+                     "separated by commas, e.g. v0..v49 or auv1,auv3 (as a peer, one Zenoh session for "
+                     "all: a peer session costs ~9 MB and links to every peer; as a client, --mode client "
+                     "through a router, one session each, with its own certificate under --tls)")
     a.add_argument("--model", help="model preset of a new vehicle (default remus100)")
     a.add_argument("--path", help="path template of a new vehicle (a [paths] name of the scenario)")
     a.add_argument("--path-offset", type=vec3_arg, metavar="X,Y,Z", help="translation of the path [m]")
@@ -181,9 +182,9 @@ def hosted_scenario(args) -> tuple[sc.Scenario, list[str]]:
     if given:
         raise InputError(f"{' '.join(given)} add one new vehicle: use them with --id, not --ids "
                          "(--ids hosts vehicles the scenario has)")
-    if args.tls and len(args.ids) > 1:
-        raise InputError("under --tls a process presents one vehicle's certificate and the routers let it "
-                         "speak only as that vehicle: run one `shoal agent --id` per vehicle")
+    if args.tls and len(args.ids) > 1 and args.mode != "client":
+        raise InputError("under --tls each hosted vehicle presents its own certificate, on a session of its "
+                         "own: run the host as a client of its router (--mode client -e tls/HOST:PORT)")
     if not Path(args.scenario).is_file():
         raise InputError(f"scenario file {args.scenario!r} not found")
     try:
@@ -237,9 +238,12 @@ def run_hosted(args) -> int:
     warn_before_run(scn, ids)
     duration = args.duration_s if args.duration_s is not None else scn.clock.duration_s
     name = f"host {ids[0]}..{ids[-1]}" if len(ids) > 2 else f"host {','.join(ids)}"
-    with live_session(args, fleet=scn.fleet.name) as (bus, stop):
+    # a client (through a router) gives each vehicle a session of its own, cheaply; peers share one
+    own = args.mode == "client" and len(ids) > 1
+    with live_session(args, fleet=scn.fleet.name, hosted=ids if own else ()) as (bus, stop):
         comp = compose(scn, bus, vehicles=ids, end_ns=s_to_ns(duration), contain=True)
-        log(f"{name}: {len(ids)} vehicles in this process (pid {os.getpid()}), each its own participant")
+        log(f"{name}: {len(ids)} vehicles in this process (pid {os.getpid()}), each its own participant"
+            f"{', each on its own session' if own else ', on one session'}")
         try:
             out = run_live(comp, bus, scn, stop, log, clock_timeout_s=args.clock_timeout_s,
                            secure=bool(args.tls), where=args.netem_where)

@@ -103,8 +103,9 @@ class Hosts:
                                          "-e", f"tls/{SHORE_IP}:{ROUTER_PORT}"])
         self.wait_log("router-sea", "access control default deny", 30)
 
-    def start_fleet(self, *, rtf: float, duration_s: float) -> Path:
-        """Routers on both hosts; netem and the recorder on shore, the vehicles at sea."""
+    def start_fleet(self, *, rtf: float, duration_s: float, hosted: bool = False) -> Path:
+        """Routers on both hosts; netem and the recorder on shore, the vehicles at sea (each
+        its own process, or ``hosted``: one process, each vehicle its own TLS session)."""
         out = self.tmp / "run.mcap"
         dur = ["--set", f"clock.duration_s={duration_s}"]
         self.routers()
@@ -112,6 +113,10 @@ class Hosts:
                                       "--require", "recorder", "--exit-at-end", *dur])
         self.spawn("record", "shore", ["record", "-s", str(PAPER), "-o", str(out), *self.client("recorder"),
                                        "--exit-at-end", *dur])
+        if hosted:
+            self.spawn("host", "sea", ["agent", "-s", str(PAPER), "--ids", ",".join(IDS),
+                                       *self.client("host"), *dur])
+            return out
         for v in IDS:
             self.spawn(v, "sea", ["agent", "-s", str(PAPER), "--id", v, *self.client(v), *dur])
         return out
@@ -151,6 +156,24 @@ def test_the_paper_converges_across_two_hosts_over_tls(fleet, paper_300):
     ref_rec = read_recording(ref)
     assert navs(rec) == navs(ref_rec)
     assert fates(rec) == fates(ref_rec)
+
+
+def test_hosted_vehicles_each_present_their_own_certificate_and_equal_one_process_each(fleet, paper_300):
+    """Issue 24: one process at sea hosts the three vehicles, each on its own client session with
+    its own certificate (the routers let each speak only as itself); the run is the same."""
+    out = fleet.start_fleet(rtf=50, duration_s=300, hosted=True)
+    for name in ("netem", "record", "host"):
+        assert fleet.procs[name].wait(timeout=120) == 0, fleet.log(name)[-1500:]
+    host = fleet.log("host")
+    assert "3 vehicles in this process" in host and "each on its own session" in host
+    rec = read_recording(out)
+    navs = lambda r: sorted((n.vehicle_id, n.t_ns, n) for _, n in r.of_type(m.Nav))  # noqa: E731
+    fates = lambda r: sorted((e.src, e.dst, e.seq, e.fate) for _, e in r.of_type(m.ChannelEvent))  # noqa: E731
+    ref_rec = read_recording(paper_300)
+    assert navs(rec) == navs(ref_rec)
+    assert fates(rec) == fates(ref_rec)
+    assert not [k for k, v in (rec.metadata.get("shoal.recorder") or {}).items()
+                if k.startswith("rejected.") and int(v)]
 
 
 INTRUDER = """

@@ -62,6 +62,6 @@ def test_agent_ids_not_in_the_scenario_or_with_new_vehicle_flags_exit_2_with_one
     p = agent("--ids", "auv1,auv2", "--path", "helix")
     assert p.returncode == 2 and "--path add one new vehicle: use them with --id, not --ids" in p.stderr
     p = agent("--ids", "auv1,auv2", "--tls", str(ROOT))
-    assert p.returncode == 2 and "run one `shoal agent --id` per vehicle" in p.stderr
+    assert p.returncode == 2 and "run the host as a client of its router (--mode client" in p.stderr
     p = agent("--id", "auv1", "--ids", "auv2")
     assert p.returncode == 2 and "not allowed with argument" in p.stderr
