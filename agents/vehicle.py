@@ -381,9 +381,18 @@ class VehicleNode:
         if msg is not None:
             self.inbox.put(msg)
 
+    # the latest topology decoded in this process, by its bytes: every vehicle gets the same
+    # map of the whole fleet, and n vehicles decoding it each was O(n^2) (4 s of 51 at 600)
+    _topology_seen: tuple[bytes, m.Topology] | None = None
+
     def _on_topology(self, key: str, payload: bytes) -> None:
+        seen = VehicleNode._topology_seen
+        if seen is not None and seen[0] == payload:
+            self.topology.put(seen[1])
+            return
         msg = m.decode_counted(payload, m.Topology, self._rejected, "topology_decode")
         if msg is not None:
+            VehicleNode._topology_seen = (bytes(payload), msg)
             self.topology.put(msg)
 
     def announce(self, t_ns: int) -> None:

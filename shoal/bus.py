@@ -102,10 +102,12 @@ class _MemorySub:
         self._bus, self._entry = bus, entry
 
     def undeclare(self) -> None:
-        for table in (self._bus._subs, self._bus._live_subs, self._bus._queryables):
+        bus = self._bus
+        for table in (bus._subs, bus._live_subs, bus._queryables, bus._wild,
+                      bus._exact.get(self._entry[0], ())):
             if self._entry in table:
                 table.remove(self._entry)
-        self._bus._route_cache.clear()
+        bus._route_cache.clear()
 
 
 class _MemoryToken:
@@ -122,7 +124,13 @@ class MemoryBus:
     """Synchronous, deterministic, single-process bus."""
 
     def __init__(self) -> None:
-        self._subs: list[list] = []          # [keyexpr, callback]
+        self._subs: list[list] = []          # [keyexpr, callback, order]
+        # the same subscriptions indexed: a key's route is its exact subscriptions and the
+        # wildcard ones that match, in subscription order (a fleet of n vehicles has ~2n exact
+        # ones: matching every key against all of them was O(n^2), 21 s of 51 at 600 vehicles)
+        self._exact: dict[str, list[list]] = {}
+        self._wild: list[list] = []
+        self._order = 0
         self._live_subs: list[list] = []
         self._tokens: dict[str, int] = {}
         self._route_cache: dict[str, list[Callback]] = {}
@@ -133,14 +141,20 @@ class MemoryBus:
         self.published += 1
         route = self._route_cache.get(key)
         if route is None:
-            route = [cb for pattern, cb in self._subs if keyexpr_matches(pattern, key)]
-            self._route_cache[key] = route
+            hits = [*self._exact.get(key, ()), *(e for e in self._wild if keyexpr_matches(e[0], key))]
+            hits.sort(key=lambda e: e[2])
+            route = self._route_cache[key] = [e[1] for e in hits]
         for cb in route:
             cb(key, payload)
 
     def subscribe(self, keyexpr: str, callback: Callback, on_gap: GapCallback | None = None) -> _MemorySub:
-        entry = [keyexpr, callback]          # in process, nothing is ever lost: no gap to tell
+        entry = [keyexpr, callback, self._order]   # in process, nothing is ever lost: no gap to tell
+        self._order += 1
         self._subs.append(entry)
+        if "*" in keyexpr:
+            self._wild.append(entry)
+        else:
+            self._exact.setdefault(keyexpr, []).append(entry)
         self._route_cache.clear()
         return _MemorySub(self, entry)
 
@@ -188,6 +202,8 @@ class MemoryBus:
     def close(self) -> None:
         self._queryables.clear()
         self._subs.clear()
+        self._exact.clear()
+        self._wild.clear()
         self._live_subs.clear()
         self._route_cache.clear()
 

@@ -56,6 +56,25 @@ def test_memory_bus_routes_in_subscription_order_and_undeclares():
                    ("all", "shoal/f/netem/events", b"2"), ("nav", "shoal/f/a/nav", b"3")]
 
 
+def test_memory_bus_keeps_subscription_order_across_exact_and_wildcard_subscriptions():
+    bus, got = MemoryBus(), []
+    subs = [bus.subscribe(expr, lambda k, p, n=n: got.append(n)) for n, expr in enumerate(
+        ["f/a/nav", "f/*/nav", "f/a/nav", "f/**", "f/b/nav", "f/a/nav"])]
+    bus.publish("f/a/nav", b"")
+    assert got == [0, 1, 2, 3, 5]
+    got.clear()
+    subs[2].undeclare()
+    subs[1].undeclare()
+    bus.publish("f/a/nav", b"")
+    bus.publish("f/b/nav", b"")
+    assert got == [0, 3, 5, 3, 4]
+    later = bus.subscribe("f/b/nav", lambda k, p: got.append("later"))
+    got.clear()
+    bus.publish("f/b/nav", b"")
+    assert got == [3, 4, "later"]
+    later.undeclare()
+
+
 def test_memory_bus_liveliness():
     bus = MemoryBus()
     seen = []
