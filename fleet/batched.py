@@ -164,6 +164,10 @@ def unsupported(scn: sc.Scenario) -> str | None:
             kind = p.__class__.__name__.removesuffix("PathCfg").lower()
             return f"paths.{name}: {kind} paths are scalar-only"
     ch = scn.channel
+    if ch.arq is not None:
+        return "channel.arq: the link layer's acks and repetitions are scalar-only"
+    if ch.fragment:
+        return "channel.fragment: the link layer (fragmentation) is scalar-only"
     if ch.snr is not None:
         return "channel.snr: the SNR chain is scalar-only"
     if ch.collisions != "none":
