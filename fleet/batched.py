@@ -23,10 +23,15 @@ within 1e-9 over 1000 s of the paper, every fate identical.
 
 Supported: every law and trigger with a vectorised form (the built-ins have one), the
 paper's path-following controller, helix and line paths, any fleet and hears-map, broadcast
-offsets and jitter, any model parameters and gains, and the paper's channel abstractions: a fixed
+offsets and jitter, any model parameters and gains, and of the channel (ALOHA, no link layer): a fixed
 latency, propagation off or at a constant sound speed, ``max_range_m``, periodic and
-windowed outages (fleet-wide or per link), Bernoulli and Gilbert-Elliott burst losses, on
-an ideal modem (no time on air). ``unsupported`` names what is not (the scalar engine runs it).
+windowed outages (fleet-wide or per link), Bernoulli and Gilbert-Elliott burst losses, any
+modem: its time on air (a frame arrives at latency + travel + airtime; a modem still on
+air refuses the next frame, ``modem_busy``; a frame longer than the modem's is
+``too_long``), and the SNR chain (``channel.snr``: level, noise, SNR -> BER -> PER by the
+formula or the modem's measured curve; ``bit_errors``, the level and PER computed per link
+by the scalar engine's own float code, ``netem.loss.LinkBudget``). ``unsupported`` names
+what is not (the scalar engine runs it).
 
 A run that diverges (a state beyond ``agents.vehicle.LIMITS``) stops alone: its trace
 carries ``error`` (the line ``DivergedError`` says) and what it recorded until then.
@@ -44,6 +49,7 @@ from agents import control, dynamics
 from agents import navigation as navigation_mod
 from agents.vehicle import LIMITS, DivergedError, Vehicle
 from fleet.trace import Fate, Trace, nav_times
+from netem.loss import LinkBudget
 from shoal import paths as shoal_paths
 from shoal import scenario as sc
 from shoal.clock import s_to_ns
@@ -140,6 +146,11 @@ class _Groups:
                 yield b, loc[sel], sel
 
 
+# the fates of a (frame, receiver), as codes: 0 delivered, else the reason of its drop
+REASONS = (None, "out_of_range", "outage", "bernoulli", "burst", "bit_errors", "modem_busy", "too_long")
+BIT_ERRORS, MODEM_BUSY, TOO_LONG = (REASONS.index(r) for r in ("bit_errors", "modem_busy", "too_long"))
+
+
 # -- what is supported -------------------------------------------------------------------
 def unsupported(scn: sc.Scenario) -> str | None:
     """None if ``run_batch`` runs ``scn`` exactly as the scalar engine does, else one line
@@ -168,16 +179,14 @@ def unsupported(scn: sc.Scenario) -> str | None:
         return "channel.arq: the link layer's acks and repetitions are scalar-only"
     if ch.fragment:
         return "channel.fragment: the link layer (fragmentation) is scalar-only"
-    if ch.snr is not None:
-        return "channel.snr: the SNR chain is scalar-only"
     if ch.collisions != "none":
         return f"channel.collisions: {ch.collisions!r} collisions are scalar-only"
     if ch.half_duplex:
         return "channel.half_duplex: half-duplex modems are scalar-only"
     if ch.mac.kind != "aloha":
         return f"channel.mac.kind: {ch.mac.kind} is scalar-only"
-    if ch.modem.airtime_s(FRAME_BYTES) != 0.0 or ch.modem.max_frame_bytes < FRAME_BYTES:
-        return f"channel.modem: {ch.modem.preset!r} has time on air or a short frame; scalar-only"
+    if ch.propagation == "bellhop":
+        return "channel.propagation: 'bellhop' (a BELLHOP table) is scalar-only"
     if ch.propagation and ch.sound_speed.model != "constant":
         return f"channel.sound_speed.model: {ch.sound_speed.model!r} is scalar-only (constant is batched)"
     return None
@@ -429,7 +438,7 @@ class _Batch:
     def _links(self, scns, lane_slots) -> None:
         """Every directed link, grouped by sender (gid order), each sender's in netem's
         fan-out order (receivers sorted by id), with its random streams and its burst chain."""
-        src, dst, slot, srank, drank, bern, burst = [], [], [], [], [], [], []
+        src, dst, slot, srank, drank, bern, burst, biterr = [], [], [], [], [], [], [], []
         per_src: dict[int, list] = {}
         for r, run in enumerate(self.runs):
             ids = run.ids
@@ -441,10 +450,11 @@ class _Batch:
                     per_src.setdefault(run.first + s, []).append(
                         (run.first + j, s_slot, rank[s], rank[j],
                          stream_base(seed, name_key("bernoulli", ids[s], ids[j])),
-                         stream_base(seed, name_key("burst", ids[s], ids[j]))))
+                         stream_base(seed, name_key("burst", ids[s], ids[j])),
+                         stream_base(seed, name_key("bit_errors", ids[s], ids[j]))))
         ptr = [0]
         for g in range(self.G):
-            for d, sl, sr, dr, b1, b2 in per_src.get(g, ()):
+            for d, sl, sr, dr, b1, b2, b3 in per_src.get(g, ()):
                 src.append(g)
                 dst.append(d)
                 slot.append(sl)
@@ -452,12 +462,14 @@ class _Batch:
                 drank.append(dr)
                 bern.append(b1)
                 burst.append(b2)
+                biterr.append(b3)
             ptr.append(len(src))
         self.k_ptr = np.array(ptr, np.int64)
         self.k_src, self.k_dst = np.array(src, np.int64), np.array(dst, np.int64)
         self.k_slot = np.array(slot, np.int64)
         self.k_srank, self.k_drank = np.array(srank, np.int64), np.array(drank, np.int64)
         self.k_bern = np.array(bern, np.uint64)
+        self.k_biterr = np.array(biterr, np.uint64)
         self.k_burst_base = burst
         self.k_bad: list[bool | None] = [None] * len(src)
         self.k_at = [0] * len(src)
@@ -467,7 +479,7 @@ class _Batch:
         ch = [s.channel for s in scns]
         self.r_nsteps = np.array([r.n_steps for r in self.runs], np.int64)
         self.r_latency = np.array([s_to_ns(c.latency_s) for c in ch], np.int64)
-        self.r_prop = np.array([c.propagation for c in ch], bool)
+        self.r_prop = np.array([c.propagation is True for c in ch], bool)
         self.r_c = np.array([c.sound_speed.c_mps for c in ch])
         self.r_maxr = np.array([np.inf if c.max_range_m is None else c.max_range_m for c in ch])
         self.r_has_maxr = np.array([c.max_range_m is not None for c in ch], bool)
@@ -475,7 +487,17 @@ class _Batch:
         self.r_burst = [c.burst for c in ch]
         self.r_has_burst = np.array([c.burst is not None for c in ch], bool)
         self.r_frames = np.zeros(len(self.runs), np.int64)
-        self.needs_range = bool(np.any(self.r_prop) or np.any(self.r_has_maxr))
+        # the modem (shoal.modems): a frame's time on air, too long for it, its bytes on air
+        air_s = [c.modem.airtime_s(FRAME_BYTES) for c in ch]
+        self.r_air_s = np.array(air_s)
+        self.r_air_ns = np.array([s_to_ns(a) for a in air_s], np.int64)
+        self.r_too_long = np.array([c.modem.max_frame_bytes < FRAME_BYTES for c in ch], bool)
+        self.r_nbytes = [c.modem.header_bytes + FRAME_BYTES for c in ch]
+        self.g_busy = np.full(self.G, -1, np.int64)          # per gid: until when its modem is on air
+        # the SNR chain (netem.loss.LinkBudget): the level, the SNR, the PER and its draw
+        self.r_budget = [LinkBudget(c.modem, c.snr) if c.snr is not None else None for c in ch]
+        self.r_snr = np.array([b is not None for b in self.r_budget], bool)
+        self.needs_range = bool(np.any(self.r_prop) or np.any(self.r_has_maxr) or np.any(self.r_snr))
         # outages: periodic per link (applies, period, up, phase) and windows
         n = len(src)
         self.o_per = np.zeros(n, bool)
@@ -692,9 +714,16 @@ class _Batch:
         seq = L.seq[lanes].copy()
         t_tx = t[lanes]
         g_sent = gamma[lanes]
-        np.add.at(self.r_frames, L.run[lanes], 1)
+        run_f = L.run[lanes]
+        np.add.at(self.r_frames, run_f, 1)
         self.tx_log.append((gids, t_tx))
         L.seq[lanes] = (seq + 1) & 0xFFFFFFFF
+        # the frame's own fate (AcousticChannel.submit): too long for the modem, or refused by
+        # a modem still on air with the previous one (netem.mac, ALOHA); else on air till t + airtime
+        frame_reason = np.where(self.r_too_long[run_f], TOO_LONG, 0).astype(np.int8)
+        frame_reason[(frame_reason == 0) & (self.g_busy[gids] > t_tx)] = MODEM_BUSY
+        on_air = frame_reason == 0
+        self.g_busy[gids[on_air]] = t_tx[on_air] + self.r_air_ns[run_f[on_air]]
         # the links of these senders
         starts, stops = self.k_ptr[gids], self.k_ptr[gids + 1]
         counts = stops - starts
@@ -707,7 +736,7 @@ class _Batch:
         src_lane = lanes[which]
         dst_lane = self.pos_of[self.k_dst[links]]
         n = links.size
-        reason = np.zeros(n, np.int8)       # 0 delivered, 1 out_of_range, 2 outage, 3 bernoulli, 4 burst
+        reason = frame_reason[which]        # 0 delivered, else an index of REASONS
         rng = None
         if self.needs_range:
             P = L.navpos
@@ -715,7 +744,7 @@ class _Batch:
             dy = P[1, dst_lane] - P[1, src_lane]
             dz = P[2, dst_lane] - P[2, src_lane]
             rng = np.sqrt(dx * dx + dy * dy + dz * dz)
-            reason[self.r_has_maxr[run] & (rng > self.r_maxr[run])] = 1
+            reason[(reason == 0) & self.r_has_maxr[run] & (rng > self.r_maxr[run])] = 1
         phase = np.mod(ltx - self.o_phase[links], self.o_period[links])
         down = self.o_per[links] & (phase >= self.o_up[links])
         for on, start, end in self.o_windows:
@@ -730,6 +759,13 @@ class _Batch:
         for i in np.flatnonzero((reason == 0) & self.r_has_burst[run]).tolist():
             if self._burst(self.r_burst[run[i]], int(links[i]), int(lseq[i]), int(ltx[i])):
                 reason[i] = 4
+        idx = np.flatnonzero((reason == 0) & self.r_snr[run])
+        if idx.size:
+            # LinkBudget.bit_errors: the received level at the range, the SNR, the PER of the
+            # frame's bytes on air (each the scalar's own float code, per link), one draw
+            per = [self._per(r, d) for r, d in zip(run[idx].tolist(), rng[idx].tolist(), strict=True)]
+            u = _uniform_at(self.k_biterr[links[idx]], lseq[idx])
+            reason[idx[u < np.array(per)]] = BIT_ERRORS
         ok = reason == 0
         t_arr = np.zeros(n, np.int64)
         if ok.any():
@@ -737,7 +773,7 @@ class _Batch:
             if rng is not None:
                 prop = self.r_prop[run]
                 travel = np.where(prop, rng / self.r_c[run], 0.0)
-            t_arr = ltx + self.r_latency[run] + np.rint((travel + 0.0) * 1e9).astype(np.int64)
+            t_arr = ltx + self.r_latency[run] + np.rint((travel + self.r_air_s[run]) * 1e9).astype(np.int64)
             # used at the first step at or after both netem's tick (k + 1) and the arrival
             dtl = L.dt_ns[dst_lane]
             use = np.maximum(k + 1, -(-t_arr // dtl))
@@ -755,6 +791,12 @@ class _Batch:
                         sel = use == su
                         self.schedule.setdefault(su, []).append(tuple(a[sel] for a in items))
         self.fates.append((run, np.full(n, k), links, lseq, ltx, reason, t_arr))
+
+    def _per(self, r: int, rng: float) -> float:
+        """The PER of run ``r``'s frame received at slant range ``rng`` (``AcousticChannel._radiate``:
+        power = ``level_db``, SNR = power - noise, ``LinkBudget.per`` of its bytes on air)."""
+        b = self.r_budget[r]
+        return b.per(b.level_db(rng) - b.noise_db, self.r_nbytes[r])
 
     def _burst(self, b, link: int, seq: int, t_ns: int) -> bool:
         """``netem.loss.burst_loss`` for one link (its chain advances in the link's frame order)."""
@@ -848,8 +890,8 @@ class _Batch:
 
     # -- the traces ---------------------------------------------------------------------
     def traces(self, wall_s: float) -> list[Trace]:
-        reasons = np.array([None, "out_of_range", "outage", "bernoulli", "burst"], dtype=object)
-        fates = np.array(["delivered", "dropped", "dropped", "dropped", "dropped"], dtype=object)
+        reasons = np.array(REASONS, dtype=object)
+        fates = np.array(["delivered"] + ["dropped"] * (len(REASONS) - 1), dtype=object)
         names = np.array([v.id for v in self.vehicles], dtype=object)
         per_run: list[list[Fate]] = [[] for _ in self.runs]
         if self.fates:

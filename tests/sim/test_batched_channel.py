@@ -1,0 +1,79 @@
+"""The batched engine (``fleet.batched``) on the real channel's features: each run of a batch
+gives the trace its scalar run gives (``fleet.trace.collect``), fate for fate, as
+tests/sim/test_batched.py holds it for the paper's abstractions. Every test asserts that its
+runs both delivered frames and lost them to the feature under test, so it can fail."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import pytest
+
+from fleet.batched import run_batch, unsupported
+from fleet.trace import collect
+from shoal import scenario as sc
+from tests.sim.test_batched import DEFAULT, assert_same
+
+pytestmark = pytest.mark.slow          # runs of both engines: `make check` leaves it out
+
+# the paper's fleet without its outages, a short run, a law that reads the stamps
+BASE = ["clock.duration_s=120", "channel.outage.down_fraction=0", "channel.latency_s=0.5",
+        "coordination.law=stamped"]
+
+
+def _same_as_scalar(scns) -> list[Counter]:
+    """Run ``scns`` as one batch; each trace equals its scalar run's. The reasons of each run."""
+    assert all(unsupported(s) is None for s in scns), [unsupported(s) for s in scns]
+    out = []
+    for scn, batched in zip(scns, run_batch(scns, kernel=DEFAULT), strict=True):
+        scalar = collect(scn)
+        assert_same(scalar, batched, exact=DEFAULT == "numba")
+        assert batched.tx_t_ns == scalar.tx_t_ns
+        out.append(Counter(f[6] for f in scalar.fates))
+    return out
+
+
+def test_modems_with_time_on_air_run_batched_as_the_scalar_engine_runs_them(paper_raw):
+    """Airtime: a frame arrives at latency + propagation + airtime, a modem still on air
+    refuses the next frame (``modem_busy``), a frame longer than the modem's is ``too_long``."""
+    scns = [
+        # 3.8 s on air, broadcasts every 3-5 s: some refused
+        sc.from_raw(paper_raw, [*BASE, 'channel.modem="micromodem-fsk"', "coordination.broadcast_period_s=3",
+                                "coordination.broadcast_jitter_s=2.0", "channel.propagation=true",
+                                "seed=3"]),
+        # 1.04 s on air with Bernoulli losses
+        sc.from_raw(paper_raw, [*BASE, 'channel.modem="micromodem-psk1"', "coordination.broadcast_period_s=1",
+                                "coordination.broadcast_jitter_s=0.5", "channel.bernoulli.p=0.1", "seed=5"]),
+        sc.from_raw(paper_raw, [*BASE, "channel.modem_params.max_frame_bytes=20"]),
+    ]
+    fsk, psk, short = _same_as_scalar(scns)
+    assert fsk[None] and fsk["modem_busy"] and psk[None] and psk["modem_busy"] and psk["bernoulli"]
+    assert set(short) == {"too_long"}
+    # and the airtime is in the arrival: 0.5 s latency + 3.8 s on air + the travel
+    [tr] = run_batch(scns[:1], kernel=DEFAULT)
+    delays = [f[7] - f[4] for f in tr.fates if f[5] == "delivered"]
+    assert min(delays) > 4.3e9 and max(delays) < 4.4e9
+
+
+def test_the_snr_chain_and_measured_per_curves_run_batched_as_the_scalar_engine_runs_them(paper_raw):
+    """The SNR -> BER -> PER chain (``netem.loss.LinkBudget``), by the formula (non-coherent
+    FSK) and by a modem's measured PER curve, beside Bernoulli and Gilbert-Elliott losses
+    and a range gate, at source levels low enough for the ranges of the paper's fleet
+    (5-20 m) to lose some frames to bit errors and deliver others."""
+    fsk = [*BASE, 'channel.modem="micromodem-fsk"', "coordination.broadcast_period_s=4.0",
+           "coordination.broadcast_jitter_s=2.0", "channel.snr={}", "channel.propagation=true", "seed=3"]
+    curve = [*BASE, 'channel.modem="micromodem-psk1"', "coordination.broadcast_period_s=1.0",
+             "coordination.broadcast_jitter_s=0.5", 'channel.snr={per="curve"}', "channel.bernoulli.p=0.1",
+             "seed=5"]
+    scns = [
+        sc.from_raw(paper_raw, [*fsk, "channel.modem_params.source_level_db=62"]),
+        sc.from_raw(paper_raw, [*curve, "channel.modem_params.source_level_db=63"]),
+        sc.from_raw(paper_raw, [*BASE, 'channel.modem="nanomodem-v3"', "channel.max_range_m=25",
+                                "channel.snr={spreading_k=2.0, wind_mps=3.0}",
+                                "channel.modem_params.source_level_db=103",
+                                "channel.burst={p_gb_per_s=0.2, p_bg_per_s=0.5, loss_good=0.05}", "seed=2"]),
+    ]
+    reasons = _same_as_scalar(scns)
+    for r in reasons[:2]:
+        assert r[None] and r["bit_errors"], r
+    assert reasons[1]["bernoulli"] and reasons[2]["burst"] and reasons[2][None]
