@@ -24,7 +24,9 @@ within 1e-9 over 1000 s of the paper, every fate identical.
 Supported: every law and trigger with a vectorised form (the built-ins have one), the
 paper's path-following controller, helix and line paths, any fleet and hears-map, broadcast
 offsets and jitter, any model parameters and gains, and of the channel (ALOHA, no link layer): a fixed
-latency, propagation off or at a constant sound speed, ``max_range_m``, periodic and
+latency, propagation off, at a constant sound speed, at a sound speed of depth (Mackenzie,
+TEOS-10: memoised to 0.1 m as the channel does) or through a BELLHOP table (delay, in-window
+loss and late arrivals per link, ``netem.bellhop.Table.lookup``), ``max_range_m``, periodic and
 windowed outages (fleet-wide or per link), Bernoulli and Gilbert-Elliott burst losses, any
 modem: its time on air (a frame arrives at latency + travel + airtime; a modem still on
 air refuses the next frame, ``modem_busy``; a frame longer than the modem's is
@@ -39,6 +41,7 @@ carries ``error`` (the line ``DivergedError`` says) and what it recorded until t
 
 from __future__ import annotations
 
+import math
 import time
 import types
 from dataclasses import dataclass
@@ -49,6 +52,7 @@ from agents import control, dynamics
 from agents import navigation as navigation_mod
 from agents.vehicle import LIMITS, DivergedError, Vehicle
 from fleet.trace import Fate, Trace, nav_times
+from netem.channel import sound_speed_mps
 from netem.loss import LinkBudget
 from shoal import paths as shoal_paths
 from shoal import scenario as sc
@@ -185,10 +189,6 @@ def unsupported(scn: sc.Scenario) -> str | None:
         return "channel.half_duplex: half-duplex modems are scalar-only"
     if ch.mac.kind != "aloha":
         return f"channel.mac.kind: {ch.mac.kind} is scalar-only"
-    if ch.propagation == "bellhop":
-        return "channel.propagation: 'bellhop' (a BELLHOP table) is scalar-only"
-    if ch.propagation and ch.sound_speed.model != "constant":
-        return f"channel.sound_speed.model: {ch.sound_speed.model!r} is scalar-only (constant is batched)"
     return None
 
 
@@ -497,6 +497,19 @@ class _Batch:
         # the SNR chain (netem.loss.LinkBudget): the level, the SNR, the PER and its draw
         self.r_budget = [LinkBudget(c.modem, c.snr) if c.snr is not None else None for c in ch]
         self.r_snr = np.array([b is not None for b in self.r_budget], bool)
+        self.r_sl_lin = [10 ** (c.modem.source_level_db / 10) for c in ch]
+        # the sound speed of a profile (mackenzie, teos10), memoised per run as the channel does
+        self.r_varc = np.array([c.propagation is True and c.sound_speed.model != "constant" for c in ch],
+                               bool)
+        self.r_speed: list[dict[int, float]] = [{} for _ in ch]
+        # BELLHOP: the table the scalar channel looks up (netem.bellhop, memoised per process)
+        self.r_table = [None] * len(ch)
+        for r, (c, s) in enumerate(zip(ch, scns, strict=True)):
+            if c.propagation == "bellhop":
+                from netem import bellhop
+                self.r_table[r] = bellhop.channel_table(c, s.ocean)
+        self.r_bellhop = np.array([t is not None for t in self.r_table], bool)
+        self.any_bellhop = bool(self.r_bellhop.any())
         self.needs_range = bool(np.any(self.r_prop) or np.any(self.r_has_maxr) or np.any(self.r_snr))
         # outages: periodic per link (applies, period, up, phase) and windows
         n = len(src)
@@ -745,6 +758,23 @@ class _Batch:
             dz = P[2, dst_lane] - P[2, src_lane]
             rng = np.sqrt(dx * dx + dy * dy + dz * dz)
             reason[(reason == 0) & self.r_has_maxr[run] & (rng > self.r_maxr[run])] = 1
+        bh = None
+        if self.any_bellhop:
+            # BELLHOP (netem.bellhop.Table.lookup, per link): (in-window loss, late power, first
+            # arrival) at the source's and receiver's depths and the horizontal range; beyond
+            # the table, out of range. Looked up for every receiver of a frame on air.
+            bh = np.full((3, n), np.nan)
+            bidx = np.flatnonzero((frame_reason[which] == 0) & self.r_bellhop[run])
+            rh = np.sqrt(dx[bidx] * dx[bidx] + dy[bidx] * dy[bidx])
+            beyond = []
+            for i, r, zs, zr, h in zip(bidx.tolist(), run[bidx].tolist(), P[2, src_lane[bidx]].tolist(),
+                                       P[2, dst_lane[bidx]].tolist(), rh.tolist(), strict=True):
+                got = self.r_table[r].lookup(zs, zr, h)
+                if got is None:
+                    beyond.append(i)
+                else:
+                    bh[:, i] = got
+            reason[np.array(beyond, np.int64)] = 1
         phase = np.mod(ltx - self.o_phase[links], self.o_period[links])
         down = self.o_per[links] & (phase >= self.o_up[links])
         for on, start, end in self.o_windows:
@@ -763,7 +793,10 @@ class _Batch:
         if idx.size:
             # LinkBudget.bit_errors: the received level at the range, the SNR, the PER of the
             # frame's bytes on air (each the scalar's own float code, per link), one draw
-            per = [self._per(r, d) for r, d in zip(run[idx].tolist(), rng[idx].tolist(), strict=True)]
+            bhs = ([None] * idx.size if bh is None else
+                   [None if np.isnan(t[0]) else t for t in bh[:, idx].T.tolist()])
+            per = [self._per(r, d, b)
+                   for r, d, b in zip(run[idx].tolist(), rng[idx].tolist(), bhs, strict=True)]
             u = _uniform_at(self.k_biterr[links[idx]], lseq[idx])
             reason[idx[u < np.array(per)]] = BIT_ERRORS
         ok = reason == 0
@@ -773,6 +806,18 @@ class _Batch:
             if rng is not None:
                 prop = self.r_prop[run]
                 travel = np.where(prop, rng / self.r_c[run], 0.0)
+                vidx = np.flatnonzero(ok & self.r_varc[run])
+                if vidx.size:
+                    # a sound speed of depth (AcousticChannel._speed): at the mean of the two
+                    # depths, memoised to 0.1 m, the key as int() makes it (toward zero)
+                    depth = 0.5 * (P[2, src_lane[vidx]] + P[2, dst_lane[vidx]])
+                    keys = (depth * 10.0 + 0.5).astype(np.int64)
+                    c = [self._speed(r, key)
+                         for r, key in zip(run[vidx].tolist(), keys.tolist(), strict=True)]
+                    travel[vidx] = rng[vidx] / np.array(c)
+                if bh is not None:
+                    travel = np.where(self.r_bellhop[run], bh[2], travel)
+            travel = np.where(ok, travel, 0.0)          # (a link beyond a BELLHOP table has none)
             t_arr = ltx + self.r_latency[run] + np.rint((travel + self.r_air_s[run]) * 1e9).astype(np.int64)
             # used at the first step at or after both netem's tick (k + 1) and the arrival
             dtl = L.dt_ns[dst_lane]
@@ -792,11 +837,26 @@ class _Batch:
                         self.schedule.setdefault(su, []).append(tuple(a[sel] for a in items))
         self.fates.append((run, np.full(n, k), links, lseq, ltx, reason, t_arr))
 
-    def _per(self, r: int, rng: float) -> float:
-        """The PER of run ``r``'s frame received at slant range ``rng`` (``AcousticChannel._radiate``:
-        power = ``level_db``, SNR = power - noise, ``LinkBudget.per`` of its bytes on air)."""
+    def _per(self, r: int, rng: float, bh) -> float:
+        """The PER of run ``r``'s frame received at slant range ``rng``, or through the BELLHOP
+        cell ``bh`` (``AcousticChannel._radiate``: power = ``level_db`` or the source level less
+        the in-window loss; SNR = power - noise, the late arrivals' power added to the noise;
+        ``LinkBudget.per`` of its bytes on air)."""
         b = self.r_budget[r]
-        return b.per(b.level_db(rng) - b.noise_db, self.r_nbytes[r])
+        if bh is None:
+            snr = b.level_db(rng) - b.noise_db
+        else:
+            power = b.source_level_db - bh[0]
+            snr = power - (b.noise_db if bh[1] <= 0.0 else
+                           10 * math.log10(b.noise_lin + self.r_sl_lin[r] * bh[1]))
+        return b.per(snr, self.r_nbytes[r])
+
+    def _speed(self, r: int, key: int) -> float:
+        memo = self.r_speed[r]
+        c = memo.get(key)
+        if c is None:
+            c = memo[key] = sound_speed_mps(self.runs[r].scn.channel, key / 10.0)
+        return c
 
     def _burst(self, b, link: int, seq: int, t_ns: int) -> bool:
         """``netem.loss.burst_loss`` for one link (its chain advances in the link's frame order)."""

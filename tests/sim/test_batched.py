@@ -133,13 +133,6 @@ def test_what_the_batched_engine_does_not_run_is_named(paper_raw, override, key)
         run_batch([sc.from_raw(paper_raw, ["clock.duration_s=10"]), scn])
 
 
-def test_mackenzie_sound_speed_is_scalar_only_with_propagation(paper_raw):
-    on = sc.from_raw(paper_raw, ["channel.propagation=true", "channel.sound_speed.model=mackenzie"])
-    off = sc.from_raw(paper_raw, ["channel.sound_speed.model=mackenzie"])
-    assert unsupported(on).startswith("channel.sound_speed.model:")
-    assert unsupported(off) is None
-
-
 @pytest.mark.parametrize("kernel", KERNELS)
 def test_a_diverging_run_stops_alone_and_says_why(paper_raw, kernel):
     base = ["clock.duration_s=20"]

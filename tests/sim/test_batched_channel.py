@@ -12,6 +12,7 @@ import pytest
 from fleet.batched import run_batch, unsupported
 from fleet.trace import collect
 from shoal import scenario as sc
+from tests.conftest import ROOT
 from tests.sim.test_batched import DEFAULT, assert_same
 
 pytestmark = pytest.mark.slow          # runs of both engines: `make check` leaves it out
@@ -77,3 +78,47 @@ def test_the_snr_chain_and_measured_per_curves_run_batched_as_the_scalar_engine_
     for r in reasons[:2]:
         assert r[None] and r["bit_errors"], r
     assert reasons[1]["bernoulli"] and reasons[2]["burst"] and reasons[2][None]
+
+
+def test_sound_speed_profiles_run_batched_as_the_scalar_engine_runs_them(paper_raw):
+    """Propagation at the sound speed of the depth (Mackenzie, TEOS-10: at the mean of the two
+    vehicles' depths, memoised to 0.1 m as ``AcousticChannel._speed`` does), with the SNR chain
+    and a range gate beside it: every arrival time as the scalar engine makes it, and not the
+    constant sound speed's."""
+    pytest.importorskip("gsw")
+    mackenzie = 'channel.sound_speed={model="mackenzie", temperature_c=10.0, salinity_psu=35.0}'
+    teos10 = 'channel.sound_speed={model="teos10", temperature_c=4.0, salinity_psu=34.0, latitude_deg=40.0}'
+    fsk = ['channel.modem="micromodem-fsk"', "channel.snr={}", "channel.modem_params.source_level_db=62",
+           "coordination.broadcast_period_s=4.0"]
+    scns = [sc.from_raw(paper_raw, [*BASE, "channel.propagation=true", mackenzie, "channel.max_range_m=6",
+                                    "seed=2"]),
+            sc.from_raw(paper_raw, [*BASE, "channel.propagation=true", teos10, *fsk])]
+    r_mackenzie, r_teos10 = _same_as_scalar(scns)
+    assert r_mackenzie[None] and r_mackenzie["out_of_range"] and r_teos10[None] and r_teos10["bit_errors"]
+    # the profile is in the arrival times: they differ from those at the constant 1500 m/s
+    constant = sc.from_raw(paper_raw, [*BASE, "channel.propagation=true", "channel.max_range_m=6", "seed=2"])
+    [with_c, with_profile] = run_batch([constant, scns[0]], kernel=DEFAULT)
+    rx_c, rx_profile = ({f[1:4]: f[7] for f in tr.fates if f[5] == "delivered"}
+                        for tr in (with_c, with_profile))
+    common = rx_c.keys() & rx_profile.keys()
+    assert len(common) > 500 and all(rx_c[k] != rx_profile[k] for k in common)
+
+
+SHALLOW = ROOT / "scenarios" / "shallow-bellhop.toml"
+COARSE = ["ocean.table.depth_step_m=10", "ocean.table.range_step_m=50"]     # a table built in ~2 s
+
+
+def test_bellhop_tables_run_batched_as_the_scalar_engine_runs_them(tmp_path, monkeypatch):
+    """``channel.propagation = "bellhop"``: the delay, the in-window loss and the late arrivals'
+    interference from the same table the scalar channel looks up (``netem.bellhop``), beside
+    a straight-line run; a table shorter than auv2-auv3's 3 km puts that link out of range."""
+    pytest.importorskip("pelagic")
+    monkeypatch.setenv("SHOAL_CACHE_DIR", str(tmp_path / "cache"))
+    scns = [sc.load(SHALLOW, ["clock.duration_s=200", *COARSE, "ocean.table.max_range_m=3500"]),
+            sc.load(SHALLOW, ["clock.duration_s=200", *COARSE, "ocean.table.max_range_m=2000", "seed=4"]),
+            sc.load(SHALLOW, ["clock.duration_s=200", "channel.propagation=true",
+                              "channel.modem_params.source_level_db=150"])]
+    full, short, straight = _same_as_scalar(scns)
+    assert full[None] and full["bit_errors"] and "out_of_range" not in full
+    assert short[None] and short["bit_errors"] and short["out_of_range"]
+    assert straight[None] and straight["bit_errors"]
