@@ -23,17 +23,23 @@ within 1e-9 over 1000 s of the paper, every fate identical.
 
 Supported: every law and trigger with a vectorised form (the built-ins have one), the
 paper's path-following controller, helix and line paths, any fleet and hears-map, broadcast
-offsets and jitter, any model parameters and gains, and of the channel (ALOHA, no link layer): a fixed
-latency, propagation off, at a constant sound speed, at a sound speed of depth (Mackenzie,
-TEOS-10: memoised to 0.1 m as the channel does) or through a BELLHOP table (delay, in-window
-loss and late arrivals per link, ``netem.bellhop.Table.lookup``), ``max_range_m``, periodic and
-windowed outages (fleet-wide or per link), Bernoulli and Gilbert-Elliott burst losses, any
-modem: its time on air (a frame arrives at latency + travel + airtime; a modem still on
-air refuses the next frame, ``modem_busy``; a frame longer than the modem's is
-``too_long``), and the SNR chain (``channel.snr``: level, noise, SNR -> BER -> PER by the
-formula or the modem's measured curve; ``bit_errors``, the level and PER computed per link
-by the scalar engine's own float code, ``netem.loss.LinkBudget``). ``unsupported`` names
-what is not (the scalar engine runs it).
+offsets and jitter, any model parameters and gains, and of the channel (no link layer, no
+collisions): a fixed latency, propagation off, at a constant sound speed, at a sound speed
+of depth (Mackenzie, TEOS-10: memoised to 0.1 m as the channel does) or through a BELLHOP
+table (delay, in-window loss and late arrivals per link, ``netem.bellhop.Table.lookup``),
+``max_range_m``, periodic and windowed outages (fleet-wide or per link), Bernoulli and
+Gilbert-Elliott burst losses, any modem: its time on air (a frame arrives at latency +
+travel + airtime; a modem still on air refuses the next frame, ``modem_busy``; a frame
+longer than the modem's is ``too_long``), and the SNR chain (``channel.snr``: level, noise,
+SNR -> BER -> PER by the formula or the modem's measured curve; ``bit_errors``, the level
+and PER computed per link by the scalar engine's own float code, ``netem.loss.LinkBudget``),
+the MAC (``netem.mac``: ALOHA, slotted ALOHA, TDMA; a frame waiting for its slot
+``superseded`` by a newer one) and half-duplex modems. Fates decided at arrival
+(``half_duplex``, ``superseded``) wait, as in netem, for the tick that releases them
+(``AcousticChannel.final_horizon_ns``): each reception is released, and its fate decided, at
+the first step whose tick is at or past its arrival less the channel's finality lag; a
+reception released after the run's last tick has no fate, as in the scalar run.
+``unsupported`` names what is not (the scalar engine runs it).
 
 A run that diverges (a state beyond ``agents.vehicle.LIMITS``) stops alone: its trace
 carries ``error`` (the line ``DivergedError`` says) and what it recorded until then.
@@ -44,6 +50,7 @@ from __future__ import annotations
 import math
 import time
 import types
+from bisect import bisect_left
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +65,7 @@ from shoal import paths as shoal_paths
 from shoal import scenario as sc
 from shoal.clock import s_to_ns
 from shoal.frame import FRAME_BYTES
+from shoal.modems import aloha_slot_s, tdma_slot_s
 from shoal.plugins import label, vectorised
 from shoal.rng import name_key, stream_base, uniform2_at
 from shoal.rng import uniform2_at_array as _uniform2_at
@@ -151,8 +159,11 @@ class _Groups:
 
 
 # the fates of a (frame, receiver), as codes: 0 delivered, else the reason of its drop
-REASONS = (None, "out_of_range", "outage", "bernoulli", "burst", "bit_errors", "modem_busy", "too_long")
-BIT_ERRORS, MODEM_BUSY, TOO_LONG = (REASONS.index(r) for r in ("bit_errors", "modem_busy", "too_long"))
+REASONS = (None, "out_of_range", "outage", "bernoulli", "burst", "bit_errors", "modem_busy", "too_long",
+           "half_duplex", "superseded")
+BIT_ERRORS, MODEM_BUSY, TOO_LONG, HALF_DUPLEX, SUPERSEDED = (
+    REASONS.index(r) for r in ("bit_errors", "modem_busy", "too_long", "half_duplex", "superseded"))
+ALOHA, SLOTTED, TDMA = 0, 1, 2          # channel.mac.kind
 
 
 # -- what is supported -------------------------------------------------------------------
@@ -185,10 +196,6 @@ def unsupported(scn: sc.Scenario) -> str | None:
         return "channel.fragment: the link layer (fragmentation) is scalar-only"
     if ch.collisions != "none":
         return f"channel.collisions: {ch.collisions!r} collisions are scalar-only"
-    if ch.half_duplex:
-        return "channel.half_duplex: half-duplex modems are scalar-only"
-    if ch.mac.kind != "aloha":
-        return f"channel.mac.kind: {ch.mac.kind} is scalar-only"
     return None
 
 
@@ -494,6 +501,45 @@ class _Batch:
         self.r_too_long = np.array([c.modem.max_frame_bytes < FRAME_BYTES for c in ch], bool)
         self.r_nbytes = [c.modem.header_bytes + FRAME_BYTES for c in ch]
         self.g_busy = np.full(self.G, -1, np.int64)          # per gid: until when its modem is on air
+        # the MAC (netem.mac): slots, each station's offset in the TDMA cycle (stations in id order)
+        kinds = {"aloha": ALOHA, "slotted-aloha": SLOTTED, "tdma": TDMA}
+        self.r_mac = np.array([kinds[c.mac.kind] for c in ch], np.int64)
+        self.r_slot_ns = np.array([s_to_ns(tdma_slot_s(c)) if c.mac.kind == "tdma" else
+                                   s_to_ns(aloha_slot_s(c)) if c.mac.kind == "slotted-aloha" else 1
+                                   for c in ch], np.int64)
+        self.g_offset = np.zeros(self.G, np.int64)
+        self.g_cycle = np.ones(self.G, np.int64)
+        for r, (run, scn) in enumerate(zip(self.runs, scns, strict=True)):
+            hears = scn.hears()
+            stations = sorted(set(hears) | {s for lst in hears.values() for s in lst})
+            for j, vid in enumerate(run.ids):
+                self.g_offset[run.first + j] = stations.index(vid) * self.r_slot_ns[r]
+                self.g_cycle[run.first + j] = self.r_slot_ns[r] * max(1, len(stations))
+        self.any_waits = bool(np.any(self.r_mac != ALOHA))
+        self.g_wait = np.full(self.G, -1, np.int64)          # the slot a frame waiting for it holds
+        self.g_wait_recs: list[set[int]] = [set() for _ in range(self.G)]    # that frame's receptions
+        self.superseded: set[int] = set()
+        # fates decided at arrival: half-duplex, superseded (TDMA, slotted ALOHA); the lag past
+        # a tick up to which they are final (AcousticChannel._finality_lag_ns; -1: no arrival fates)
+        self.r_hd = np.array([c.half_duplex for c in ch], bool)
+        self.any_hd = bool(self.r_hd.any())
+        self.g_tx: list[tuple[list[int], list[int]]] = [([], []) for _ in range(self.G)]  # (starts, ends)
+        lags = []
+        for c in ch:
+            lag = []
+            if c.mac.kind != "aloha":
+                lag.append(s_to_ns(c.latency_s) + s_to_ns(c.modem.min_airtime_s))
+            if c.collisions != "none":
+                lag.append(s_to_ns(c.latency_s))
+            if c.half_duplex:
+                lag.append(0)
+            lags.append(min(lag) if lag else -1)
+        self.r_lag = np.array(lags, np.int64)
+        self.r_lagged = self.r_lag >= 0
+        self.any_lagged = bool(self.r_lagged.any())
+        self.release: dict[int, list[tuple]] = {}            # netem tick -> the receptions it releases
+        self.r_stopped = np.zeros(len(self.runs), bool)      # diverged: it records nothing more
+        self._n_rec = 0
         # the SNR chain (netem.loss.LinkBudget): the level, the SNR, the PER and its draw
         self.r_budget = [LinkBudget(c.modem, c.snr) if c.snr is not None else None for c in ch]
         self.r_snr = np.array([b is not None for b in self.r_budget], bool)
@@ -621,6 +667,8 @@ class _Batch:
             tx = self._due(t, gamma)
             if tx.any():
                 self._transmit(tx, t, k, gamma)
+            if self.release:
+                self._release(k + 1)
             L.x, L.gamma = x_new, g_new
         self._finish({i for i, r in enumerate(self.runs) if r.final_gamma is None and r.error is None})
 
@@ -732,11 +780,9 @@ class _Batch:
         self.tx_log.append((gids, t_tx))
         L.seq[lanes] = (seq + 1) & 0xFFFFFFFF
         # the frame's own fate (AcousticChannel.submit): too long for the modem, or refused by
-        # a modem still on air with the previous one (netem.mac, ALOHA); else on air till t + airtime
+        # a modem still on air with the previous one; else on air from its start (netem.mac)
         frame_reason = np.where(self.r_too_long[run_f], TOO_LONG, 0).astype(np.int8)
-        frame_reason[(frame_reason == 0) & (self.g_busy[gids] > t_tx)] = MODEM_BUSY
-        on_air = frame_reason == 0
-        self.g_busy[gids[on_air]] = t_tx[on_air] + self.r_air_ns[run_f[on_air]]
+        t_start, waiting = self._mac(gids, run_f, t_tx, frame_reason)
         # the links of these senders
         starts, stops = self.k_ptr[gids], self.k_ptr[gids + 1]
         counts = stops - starts
@@ -744,7 +790,7 @@ class _Batch:
             return
         which = np.repeat(np.arange(lanes.size), counts)
         links = np.repeat(starts - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
-        lseq, ltx, lg = seq[which], t_tx[which], g_sent[which]
+        lseq, ltx, lg, lstart = seq[which], t_tx[which], g_sent[which], t_start[which]
         run = self.k_run[links]
         src_lane = lanes[which]
         dst_lane = self.pos_of[self.k_dst[links]]
@@ -775,10 +821,11 @@ class _Batch:
                 else:
                     bh[:, i] = got
             reason[np.array(beyond, np.int64)] = 1
-        phase = np.mod(ltx - self.o_phase[links], self.o_period[links])
+        # outages and the burst chain at the frame's start (its slot's, with TDMA)
+        phase = np.mod(lstart - self.o_phase[links], self.o_period[links])
         down = self.o_per[links] & (phase >= self.o_up[links])
         for on, start, end in self.o_windows:
-            down |= on[links] & (start[links] <= ltx) & (ltx < end[links])
+            down |= on[links] & (start[links] <= lstart) & (lstart < end[links])
         reason[(reason == 0) & down] = 2
         p = self.r_p[run]
         lossy = (reason == 0) & (p > 0.0)
@@ -787,7 +834,7 @@ class _Batch:
             idx = np.flatnonzero(lossy)
             reason[idx[u < p[lossy]]] = 3
         for i in np.flatnonzero((reason == 0) & self.r_has_burst[run]).tolist():
-            if self._burst(self.r_burst[run[i]], int(links[i]), int(lseq[i]), int(ltx[i])):
+            if self._burst(self.r_burst[run[i]], int(links[i]), int(lseq[i]), int(lstart[i])):
                 reason[i] = 4
         idx = np.flatnonzero((reason == 0) & self.r_snr[run])
         if idx.size:
@@ -818,24 +865,141 @@ class _Batch:
                 if bh is not None:
                     travel = np.where(self.r_bellhop[run], bh[2], travel)
             travel = np.where(ok, travel, 0.0)          # (a link beyond a BELLHOP table has none)
-            t_arr = ltx + self.r_latency[run] + np.rint((travel + self.r_air_s[run]) * 1e9).astype(np.int64)
-            # used at the first step at or after both netem's tick (k + 1) and the arrival
-            dtl = L.dt_ns[dst_lane]
-            use = np.maximum(k + 1, -(-t_arr // dtl))
-            good = ok & (use < self.r_nsteps[run])
-            if good.any():
-                idx = np.flatnonzero(good)
-                use, kl = use[idx], links[idx]
-                items = (self.k_dst[kl], self.k_slot[kl], lg[idx], ltx[idx], t_arr[idx],
-                         np.full(idx.size, k, np.int64), self.k_srank[kl])
-                first = int(use[0])
-                if np.all(use == first):       # one fixed latency: one step of use
-                    self.schedule.setdefault(first, []).append(items)
+            on_air_ns = np.rint((travel + self.r_air_s[run]) * 1e9).astype(np.int64)
+            t_arr = lstart + self.r_latency[run] + on_air_ns
+        k_col = np.full(n, k, np.int64)
+        lagged = ok & self.r_lagged[run] if self.any_lagged else None
+        if lagged is not None and lagged.any():
+            # fates decided at arrival (half-duplex, superseded): the receptions wait for the
+            # tick that releases them, the first at which every frame that could change them
+            # is in (AcousticChannel.final_horizon_ns: arrival <= tick + lag)
+            ok &= ~lagged
+            idx = np.flatnonzero(lagged)
+            ids = np.arange(self._n_rec, self._n_rec + idx.size)
+            self._n_rec += idx.size
+            r_l, ta = run[idx], t_arr[idx]
+            dtl = L.dt_ns[dst_lane[idx]]
+            tick = np.maximum(k + 1, -(-(ta - self.r_lag[r_l]) // dtl))
+            rec = (ids, r_l, k_col[idx], links[idx], lseq[idx], ltx[idx], ta, ta - self.r_air_ns[r_l],
+                   lg[idx], tick)
+            for j in np.unique(tick).tolist():
+                sel = tick == j
+                self.release.setdefault(j, []).append(tuple(a[sel] for a in rec))
+            if waiting.any():                  # the receptions a newer frame may supersede
+                for w in np.flatnonzero(waiting).tolist():
+                    self.g_wait_recs[int(gids[w])] = set(ids[which[idx] == w].tolist())
+            keep = ~lagged
+            self.fates.append((run[keep], k_col[keep], links[keep], lseq[keep], ltx[keep], reason[keep],
+                               t_arr[keep], k_col[keep] + 1, np.zeros(int(keep.sum()), bool)))
+        else:
+            self.fates.append((run, k_col, links, lseq, ltx, reason, t_arr, k_col + 1, reason == 0))
+        # used at the first step at or after both netem's tick (k + 1) and the arrival
+        if ok.any():
+            idx = np.flatnonzero(ok)
+            self._use(idx, links, lg, ltx, t_arr, k_col + 1, k_col, L.dt_ns[dst_lane], run)
+
+    def _use(self, idx, links, lg, ltx, t_arr, tick, k_sub, dtl, run) -> None:
+        """Schedule the deliveries ``idx`` (of links ``links``...) for the first step at or after
+        both the netem tick that released them and their arrival."""
+        use = np.maximum(tick[idx], -(-t_arr[idx] // dtl[idx]))
+        good = use < self.r_nsteps[run[idx]]
+        if not good.any():
+            return
+        idx, use = idx[good], use[good]
+        kl = links[idx]
+        items = (self.k_dst[kl], self.k_slot[kl], lg[idx], ltx[idx], t_arr[idx], tick[idx], k_sub[idx],
+                 self.k_srank[kl])
+        first = int(use[0])
+        if np.all(use == first):       # one fixed latency: one step of use
+            self.schedule.setdefault(first, []).append(items)
+        else:
+            for su in np.unique(use).tolist():
+                sel = use == su
+                self.schedule.setdefault(su, []).append(tuple(a[sel] for a in items))
+
+    def _mac(self, gids, run_f, t_tx, frame_reason):
+        """``Mac.start_ns`` and ``on_air`` of each lane's frame: its start (ALOHA: at once; slotted
+        ALOHA: the next slot boundary; TDMA: the sender's next slot once its modem is free),
+        ``modem_busy`` refusals set in ``frame_reason`` (not with TDMA, which waits), a frame
+        still waiting for its slot superseded by the newer one (which takes that slot), and
+        whether each frame waits for its slot. Records each sender's transmissions (half-duplex)."""
+        start = t_tx.copy()
+        busy = self.g_busy[gids]
+        free = frame_reason == 0
+        if not self.any_waits:
+            frame_reason[free & (busy > t_tx)] = MODEM_BUSY
+            waiting = np.zeros(gids.size, bool)
+        else:
+            mac = self.r_mac[run_f]
+            w = self.g_wait[gids]
+            sup = free & (w > t_tx)
+            for i in np.flatnonzero(sup).tolist():
+                self.superseded |= self.g_wait_recs[int(gids[i])]
+            start[sup] = w[sup]
+            rest = free & ~sup
+            tdma = rest & (mac == TDMA)
+            if tdma.any():
+                off, cyc = self.g_offset[gids[tdma]], self.g_cycle[gids[tdma]]
+                earliest = np.maximum(t_tx[tdma], busy[tdma])
+                start[tdma] = -(-(earliest - off) // cyc) * cyc + off
+            frame_reason[rest & (mac != TDMA) & (busy > t_tx)] = MODEM_BUSY
+            slotted = rest & (mac == SLOTTED) & (frame_reason == 0)
+            if slotted.any():
+                sl = self.r_slot_ns[run_f[slotted]]
+                start[slotted] = -(-t_tx[slotted] // sl) * sl
+            waiting = (frame_reason == 0) & (start > t_tx)
+            self.g_wait[gids[waiting]] = start[waiting]
+            for i in np.flatnonzero(waiting).tolist():
+                self.g_wait_recs[int(gids[i])] = set()
+        on = frame_reason == 0
+        air = self.r_air_ns[run_f]
+        self.g_busy[gids[on]] = start[on] + air[on]
+        if self.any_hd:
+            for i in np.flatnonzero(on & self.r_hd[run_f]).tolist():
+                starts, ends = self.g_tx[int(gids[i])]
+                a = int(start[i])
+                if starts and starts[-1] == a:         # the slot of the frame it superseded
+                    ends[-1] = a + int(air[i])
                 else:
-                    for su in np.unique(use).tolist():
-                        sel = use == su
-                        self.schedule.setdefault(su, []).append(tuple(a[sel] for a in items))
-        self.fates.append((run, np.full(n, k), links, lseq, ltx, reason, t_arr))
+                    starts.append(a)
+                    ends.append(a + int(air[i]))
+        return start, waiting
+
+    def _release(self, j: int) -> None:
+        """netem's tick ``j`` (at the end of step j - 1, once the frames of that step are in):
+        the receptions it releases, their fates decided at arrival (``Interference.fate``;
+        ``superseded``), the deliveries scheduled for their step of use. A reception a run
+        never released (past its last tick) has no fate, as in the scalar run."""
+        batch = self.release.pop(j, None)
+        if batch is None:
+            return
+        ids, run, k_sub, links, lseq, ltx, t_arr, t_begin, lg, tick = (np.concatenate(c) for c in
+                                                                         zip(*batch, strict=True))
+        live = (tick <= self.r_nsteps[run]) & ~self.r_stopped[run]
+        if not live.all():
+            ids, run, k_sub, links, lseq, ltx, t_arr, t_begin, lg, tick = (
+                a[live] for a in (ids, run, k_sub, links, lseq, ltx, t_arr, t_begin, lg, tick))
+        n = ids.size
+        if not n:
+            return
+        reason = np.zeros(n, np.int8)
+        if self.superseded:
+            sup = np.isin(ids, np.fromiter(self.superseded, np.int64, len(self.superseded)))
+            reason[sup] = SUPERSEDED
+            self.superseded -= set(ids[sup].tolist())
+        for i in np.flatnonzero((reason == 0) & self.r_hd[run]).tolist():
+            starts, ends = self.g_tx[int(self.k_dst[links[i]])]
+            at = bisect_left(starts, int(t_arr[i]))     # its transmissions begun before the last bit
+            if at and ends[at - 1] > t_begin[i]:         # (disjoint, in order: the latest ends last)
+                reason[i] = HALF_DUPLEX
+        self.fates.append((run, k_sub, links, lseq, ltx, reason, t_arr, tick, np.ones(n, bool)))
+        ok = np.flatnonzero(reason == 0)
+        if ok.size:
+            dst_lane = self.pos_of[self.k_dst[links]]
+            ok = ok[dst_lane[ok] >= 0]
+            dtl = np.zeros(n, np.int64)
+            dtl[ok] = self.L.dt_ns[dst_lane[ok]]
+            self._use(ok, links, lg, ltx, t_arr, tick, k_sub, dtl, run)
 
     def _per(self, r: int, rng: float, bh) -> float:
         """The PER of run ``r``'s frame received at slant range ``rng``, or through the BELLHOP
@@ -876,15 +1040,16 @@ class _Batch:
 
     def _receive(self, deliveries) -> None:
         """``Coordinator.receive`` of the frames used at this step, in the order the scalar
-        vehicle takes them (by netem tick, then arrival, then submission)."""
+        vehicle takes them (by the netem tick that released them, then arrival, then submission)."""
         L = self.L
-        dst, slot, g, stamp, t_arr, k_tx, srank = (np.concatenate(c) for c in zip(*deliveries, strict=True))
+        dst, slot, g, stamp, t_arr, tick, k_tx, srank = (np.concatenate(c)
+                                                         for c in zip(*deliveries, strict=True))
         lane = self.pos_of[dst]
         keep = lane >= 0
         if not keep.all():
-            cols = (dst, slot, g, stamp, t_arr, k_tx, srank, lane)
-            dst, slot, g, stamp, t_arr, k_tx, srank, lane = (a[keep] for a in cols)
-        order = np.lexsort((srank, t_arr, k_tx, lane))
+            cols = (dst, slot, g, stamp, t_arr, tick, k_tx, srank, lane)
+            dst, slot, g, stamp, t_arr, tick, k_tx, srank, lane = (a[keep] for a in cols)
+        order = np.lexsort((srank, k_tx, t_arr, tick, lane))
         lane, slot, g, stamp, t_arr = lane[order], slot[order], g[order], stamp[order], t_arr[order]
         key = lane * max(self.D, 1) + slot
         new_first = False
@@ -934,6 +1099,7 @@ class _Batch:
                 v._diverged(int(t[first]), "|tau| [N, N m]", max(map(abs, tr)), LIMITS.force)
             except DivergedError as exc:
                 run.error = str(exc)
+                self.r_stopped[r] = True
             run.steps = int(t[first]) // run.dt_ns
         self._drop_runs(failed)
 
@@ -955,17 +1121,19 @@ class _Batch:
         names = np.array([v.id for v in self.vehicles], dtype=object)
         per_run: list[list[Fate]] = [[] for _ in self.runs]
         if self.fates:
-            run, k, links, seq, ttx, reason, tarr = (np.concatenate(c) for c in zip(*self.fates, strict=True))
+            run, k, links, seq, ttx, reason, tarr, tick, queued = (np.concatenate(c)
+                                                                   for c in zip(*self.fates, strict=True))
             dlv = reason == 0
-            # netem's order: tick by tick; in a tick the drops (in submission order: sender,
-            # then receiver, by id), then the deliveries by arrival (ties in submission order)
-            by_arrival = np.where(dlv, tarr, 0)
-            order = np.lexsort((self.k_drank[links], self.k_srank[links], by_arrival, dlv, k, run))
-            cols = (run, links, seq, ttx, reason, tarr, dlv)
-            run, links, seq, ttx, reason, tarr, dlv = (a[order] for a in cols)
+            # netem's order: tick by tick; in a tick the drops decided at transmit (in submission
+            # order: step, sender, then receiver, by id), then what the tick released by arrival
+            # (deliveries and drops decided at arrival; ties in submission order)
+            by_arrival = np.where(queued, tarr, 0)
+            order = np.lexsort((self.k_drank[links], self.k_srank[links], k, by_arrival, queued, tick, run))
+            cols = (run, links, seq, ttx, reason, tarr, dlv, queued)
+            run, links, seq, ttx, reason, tarr, dlv, queued = (a[order] for a in cols)
             t_rx = tarr.astype(object)
             t_rx[~dlv] = None
-            rows = list(zip(np.where(dlv, tarr, ttx).tolist(), names[self.k_src[links]].tolist(),
+            rows = list(zip(np.where(queued, tarr, ttx).tolist(), names[self.k_src[links]].tolist(),
                             names[self.k_dst[links]].tolist(), seq.tolist(), ttx.tolist(),
                             fates[reason].tolist(), reasons[reason].tolist(), t_rx.tolist(), strict=True))
             bounds = np.searchsorted(run, np.arange(len(self.runs) + 1))

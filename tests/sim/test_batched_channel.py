@@ -122,3 +122,54 @@ def test_bellhop_tables_run_batched_as_the_scalar_engine_runs_them(tmp_path, mon
     assert full[None] and full["bit_errors"] and "out_of_range" not in full
     assert short[None] and short["bit_errors"] and short["out_of_range"]
     assert straight[None] and straight["bit_errors"]
+
+
+# -- the MAC and half-duplex: fates decided at arrival ----------------------------------------
+ACOUSTIC = ROOT / "scenarios" / "acoustic.toml"
+ACOUSTIC_ALOHA = ROOT / "scenarios" / "acoustic-aloha.toml"
+PSK1 = 'channel.modem="micromodem-psk1"'           # 1.04 s on air
+
+
+def every(period_s: float, jitter_s: float) -> list[str]:
+    return [f"coordination.broadcast_period_s={period_s}", f"coordination.broadcast_jitter_s={jitter_s}"]
+
+
+def test_half_duplex_modems_run_batched_as_the_scalar_engine_runs_them(paper_raw):
+    """A reception that overlaps its receiver's own transmission is lost at its arrival
+    (``half_duplex``), released once every frame that could overlap it is in: with ALOHA (the
+    acoustic fleet without collisions: Mackenzie, the SNR chain, bursts) and on the paper's
+    fleet with propagation."""
+    scns = [sc.load(ACOUSTIC_ALOHA, ['channel.collisions="none"', "clock.duration_s=300"]),
+            sc.from_raw(paper_raw, [*BASE, "channel.half_duplex=true", PSK1, *every(1.1, 1.0),
+                                    "channel.propagation=true", "seed=8"])]
+    for r in _same_as_scalar(scns):
+        assert r[None] and r["half_duplex"], r
+
+
+def test_tdma_runs_batched_as_the_scalar_engine_runs_it(paper_raw):
+    """TDMA (``netem.mac``): a frame waits for its sender's slot once the modem is free (outages
+    and bursts at the slot's start), one still waiting when a newer one comes is
+    ``superseded`` (reported at its would-be arrival). The acoustic scenario without
+    collisions (half-duplex beside it), without half-duplex at a faster broadcast, and the
+    paper's fleet at 1-2 s broadcasts."""
+    scns = [sc.load(ACOUSTIC, ['channel.collisions="none"', "clock.duration_s=300"]),
+            sc.load(ACOUSTIC, ['channel.collisions="none"', "clock.duration_s=300",
+                               "channel.half_duplex=false", *every(5.0, 3.0)]),
+            sc.from_raw(paper_raw, [*BASE, 'channel.mac={kind="tdma", guard_s=0.1, max_range_m=50.0}', PSK1,
+                                    *every(1.0, 1.0), "channel.bernoulli.p=0.2"])]
+    acoustic, faster, paper = _same_as_scalar(scns)
+    assert acoustic[None] and acoustic["burst"]
+    for r in (faster, paper):
+        assert r[None] and r["superseded"], r
+
+
+def test_slotted_aloha_runs_batched_as_the_scalar_engine_runs_it(paper_raw):
+    """Slotted ALOHA: a frame goes on air at the next slot boundary (the slot a frame's airtime
+    + guard, or ``mac.slot_s``), one still waiting is superseded, a modem on air refuses."""
+    scns = [sc.from_raw(paper_raw, [*BASE, 'channel.mac={kind="slotted-aloha", guard_s=0.2}', PSK1,
+                                    *every(1.3, 1.0), "channel.half_duplex=true", "seed=5"]),
+            sc.from_raw(paper_raw, [*BASE, 'channel.mac={kind="slotted-aloha", slot_s=0.7}',
+                                    *every(0.5, 0.4), "seed=6"])]
+    modem, ideal = _same_as_scalar(scns)
+    assert modem[None] and modem["superseded"] and modem["modem_busy"] and modem["half_duplex"]
+    assert ideal[None] and ideal["superseded"]
