@@ -23,23 +23,28 @@ within 1e-9 over 1000 s of the paper, every fate identical.
 
 Supported: every law and trigger with a vectorised form (the built-ins have one), the
 paper's path-following controller, helix and line paths, any fleet and hears-map, broadcast
-offsets and jitter, any model parameters and gains, and of the channel (no link layer, no
-collisions): a fixed latency, propagation off, at a constant sound speed, at a sound speed
-of depth (Mackenzie, TEOS-10: memoised to 0.1 m as the channel does) or through a BELLHOP
-table (delay, in-window loss and late arrivals per link, ``netem.bellhop.Table.lookup``),
-``max_range_m``, periodic and windowed outages (fleet-wide or per link), Bernoulli and
-Gilbert-Elliott burst losses, any modem: its time on air (a frame arrives at latency +
-travel + airtime; a modem still on air refuses the next frame, ``modem_busy``; a frame
-longer than the modem's is ``too_long``), and the SNR chain (``channel.snr``: level, noise,
-SNR -> BER -> PER by the formula or the modem's measured curve; ``bit_errors``, the level
-and PER computed per link by the scalar engine's own float code, ``netem.loss.LinkBudget``),
-the MAC (``netem.mac``: ALOHA, slotted ALOHA, TDMA; a frame waiting for its slot
-``superseded`` by a newer one) and half-duplex modems. Fates decided at arrival
-(``half_duplex``, ``superseded``) wait, as in netem, for the tick that releases them
-(``AcousticChannel.final_horizon_ns``): each reception is released, and its fate decided, at
-the first step whose tick is at or past its arrival less the channel's finality lag; a
-reception released after the run's last tick has no fate, as in the scalar run.
-``unsupported`` names what is not (the scalar engine runs it).
+offsets and jitter, any model parameters and gains, and of the channel (all but the link
+layer, ARQ and fragmentation): a fixed latency, propagation off, at a constant sound speed,
+at a sound speed of depth (Mackenzie, TEOS-10: memoised to 0.1 m as the channel does) or
+through a BELLHOP table (delay, in-window loss and late arrivals per link,
+``netem.bellhop.Table.lookup``), ``max_range_m``, periodic and windowed outages (fleet-wide
+or per link), Bernoulli and Gilbert-Elliott burst losses, any modem: its time on air (a
+frame arrives at latency + travel + airtime; a modem still on air refuses the next frame,
+``modem_busy``; a frame longer than the modem's is ``too_long``), and the SNR chain
+(``channel.snr``: level, noise, SNR -> BER -> PER by the formula or the modem's measured
+curve; ``bit_errors``, the level and PER computed per link by the scalar engine's own float
+code, ``netem.loss.LinkBudget``), the MAC (``netem.mac``: ALOHA, slotted ALOHA, TDMA; a
+frame waiting for its slot ``superseded`` by a newer one), half-duplex modems and collisions
+(``netem.interference``: ``drop``, or ``sinr``, the interferers' power summed into the noise
+of the bit-error draw in the order they arrived; within ``interference_range_m``). Fates
+decided at arrival (``half_duplex``, ``superseded``, ``collision``, SINR ``bit_errors``)
+wait, as in netem, for the tick that releases them (``AcousticChannel.final_horizon_ns``):
+each reception is released, and its fate decided, at the first step whose tick is at or past
+its arrival less the channel's finality lag; a reception released after the run's last tick
+has no fate, as in the scalar run. Per link and per reception the channel's few branchy
+parts run as Python loops over the frames of the step (BELLHOP lookups, PERs, burst chains,
+collisions), the rest as array operations. ``unsupported`` names what is not (the scalar
+engine runs it).
 
 A run that diverges (a state beyond ``agents.vehicle.LIMITS``) stops alone: its trace
 carries ``error`` (the line ``DivergedError`` says) and what it recorded until then.
@@ -67,7 +72,7 @@ from shoal.clock import s_to_ns
 from shoal.frame import FRAME_BYTES
 from shoal.modems import aloha_slot_s, tdma_slot_s
 from shoal.plugins import label, vectorised
-from shoal.rng import name_key, stream_base, uniform2_at
+from shoal.rng import name_key, stream_base, uniform2_at, uniform_at
 from shoal.rng import uniform2_at_array as _uniform2_at
 from shoal.rng import uniform_at_array as _uniform_at
 
@@ -160,9 +165,9 @@ class _Groups:
 
 # the fates of a (frame, receiver), as codes: 0 delivered, else the reason of its drop
 REASONS = (None, "out_of_range", "outage", "bernoulli", "burst", "bit_errors", "modem_busy", "too_long",
-           "half_duplex", "superseded")
-BIT_ERRORS, MODEM_BUSY, TOO_LONG, HALF_DUPLEX, SUPERSEDED = (
-    REASONS.index(r) for r in ("bit_errors", "modem_busy", "too_long", "half_duplex", "superseded"))
+           "half_duplex", "superseded", "collision")
+BIT_ERRORS, MODEM_BUSY, TOO_LONG, HALF_DUPLEX, SUPERSEDED, COLLISION = (REASONS.index(r) for r in (
+    "bit_errors", "modem_busy", "too_long", "half_duplex", "superseded", "collision"))
 ALOHA, SLOTTED, TDMA = 0, 1, 2          # channel.mac.kind
 
 
@@ -194,8 +199,6 @@ def unsupported(scn: sc.Scenario) -> str | None:
         return "channel.arq: the link layer's acks and repetitions are scalar-only"
     if ch.fragment:
         return "channel.fragment: the link layer (fragmentation) is scalar-only"
-    if ch.collisions != "none":
-        return f"channel.collisions: {ch.collisions!r} collisions are scalar-only"
     return None
 
 
@@ -320,6 +323,7 @@ class _Batch:
         self.laws = _Groups([v.law for v in vehicles])
         self.triggers = _Groups([v.trigger for v in vehicles])
         L.dt_ns = _col([v.dt_ns for v in vehicles], np.int64)
+        self.L_dt0 = L.dt_ns.copy()                                   # by gid
         L.dt_s = _col([v.dt_s for v in vehicles])
         L.nav_ns = _col([v.nav_ns for v in vehicles], np.int64)
         L.next_nav = _col([v._next_nav_ns for v in vehicles], np.int64)
@@ -519,6 +523,14 @@ class _Batch:
         self.g_wait = np.full(self.G, -1, np.int64)          # the slot a frame waiting for it holds
         self.g_wait_recs: list[set[int]] = [set() for _ in range(self.G)]    # that frame's receptions
         self.superseded: set[int] = set()
+        self.g_wait_entries: list[list[list]] = [[] for _ in range(self.G)]
+        # collisions (netem.interference): per receiver gid, the signals arriving there, each
+        # [first bit, last bit, sender gid, range, power (linear), superseded]
+        self.r_coll = np.array([c.collisions != "none" for c in ch], bool)
+        self.any_coll = bool(self.r_coll.any())
+        self.r_sinr = np.array([c.collisions == "sinr" and c.snr is not None for c in ch], bool)
+        self.r_ir = [c.interference_range_m for c in ch]
+        self.g_energy: list[list[list]] = [[] for _ in range(self.G)]
         # fates decided at arrival: half-duplex, superseded (TDMA, slotted ALOHA); the lag past
         # a tick up to which they are final (AcousticChannel._finality_lag_ns; -1: no arrival fates)
         self.r_hd = np.array([c.half_duplex for c in ch], bool)
@@ -557,6 +569,8 @@ class _Batch:
         self.r_bellhop = np.array([t is not None for t in self.r_table], bool)
         self.any_bellhop = bool(self.r_bellhop.any())
         self.needs_range = bool(np.any(self.r_prop) or np.any(self.r_has_maxr) or np.any(self.r_snr))
+        # an interference range gates interferers by their range: positions matter
+        self.needs_range |= any(c.collisions != "none" and c.interference_range_m is not None for c in ch)
         # outages: periodic per link (applies, period, up, phase) and windows
         n = len(src)
         self.o_per = np.zeros(n, bool)
@@ -827,6 +841,7 @@ class _Batch:
         for on, start, end in self.o_windows:
             down |= on[links] & (start[links] <= lstart) & (lstart < end[links])
         reason[(reason == 0) & down] = 2
+        arrives = reason == 0               # a signal at the receiver: with collisions, it interferes
         p = self.r_p[run]
         lossy = (reason == 0) & (p > 0.0)
         if lossy.any():
@@ -836,7 +851,7 @@ class _Batch:
         for i in np.flatnonzero((reason == 0) & self.r_has_burst[run]).tolist():
             if self._burst(self.r_burst[run[i]], int(links[i]), int(lseq[i]), int(lstart[i])):
                 reason[i] = 4
-        idx = np.flatnonzero((reason == 0) & self.r_snr[run])
+        idx = np.flatnonzero((reason == 0) & self.r_snr[run] & ~self.r_sinr[run])    # SINR: at arrival
         if idx.size:
             # LinkBudget.bit_errors: the received level at the range, the SNR, the PER of the
             # frame's bytes on air (each the scalar's own float code, per link), one draw
@@ -847,13 +862,15 @@ class _Batch:
             u = _uniform_at(self.k_biterr[links[idx]], lseq[idx])
             reason[idx[u < np.array(per)]] = BIT_ERRORS
         ok = reason == 0
+        # the receptions whose arrival matters: the delivered, and with collisions every signal
+        timed = (ok | (arrives & self.r_coll[run])) if self.any_coll else ok
         t_arr = np.zeros(n, np.int64)
-        if ok.any():
+        if timed.any():
             travel = np.zeros(n)
             if rng is not None:
                 prop = self.r_prop[run]
                 travel = np.where(prop, rng / self.r_c[run], 0.0)
-                vidx = np.flatnonzero(ok & self.r_varc[run])
+                vidx = np.flatnonzero(timed & self.r_varc[run])
                 if vidx.size:
                     # a sound speed of depth (AcousticChannel._speed): at the mean of the two
                     # depths, memoised to 0.1 m, the key as int() makes it (toward zero)
@@ -864,10 +881,14 @@ class _Batch:
                     travel[vidx] = rng[vidx] / np.array(c)
                 if bh is not None:
                     travel = np.where(self.r_bellhop[run], bh[2], travel)
-            travel = np.where(ok, travel, 0.0)          # (a link beyond a BELLHOP table has none)
+            travel = np.where(timed, travel, 0.0)       # (a link beyond a BELLHOP table has none)
             on_air_ns = np.rint((travel + self.r_air_s[run]) * 1e9).astype(np.int64)
             t_arr = lstart + self.r_latency[run] + on_air_ns
         k_col = np.full(n, k, np.int64)
+        power = None
+        if self.any_coll:
+            power = self._interfere(timed & self.r_coll[run], run, links, t_arr, rng, bh, waiting, which,
+                                    gids)
         lagged = ok & self.r_lagged[run] if self.any_lagged else None
         if lagged is not None and lagged.any():
             # fates decided at arrival (half-duplex, superseded): the receptions wait for the
@@ -881,16 +902,16 @@ class _Batch:
             dtl = L.dt_ns[dst_lane[idx]]
             tick = np.maximum(k + 1, -(-(ta - self.r_lag[r_l]) // dtl))
             rec = (ids, r_l, k_col[idx], links[idx], lseq[idx], ltx[idx], ta, ta - self.r_air_ns[r_l],
-                   lg[idx], tick)
+                   lg[idx], tick, np.full(idx.size, np.nan) if power is None else power[idx])
             for j in np.unique(tick).tolist():
                 sel = tick == j
                 self.release.setdefault(j, []).append(tuple(a[sel] for a in rec))
             if waiting.any():                  # the receptions a newer frame may supersede
                 for w in np.flatnonzero(waiting).tolist():
                     self.g_wait_recs[int(gids[w])] = set(ids[which[idx] == w].tolist())
-            keep = ~lagged
+            keep = ~lagged                     # decided now: drops, and other runs' deliveries
             self.fates.append((run[keep], k_col[keep], links[keep], lseq[keep], ltx[keep], reason[keep],
-                               t_arr[keep], k_col[keep] + 1, np.zeros(int(keep.sum()), bool)))
+                               t_arr[keep], k_col[keep] + 1, reason[keep] == 0))
         else:
             self.fates.append((run, k_col, links, lseq, ltx, reason, t_arr, k_col + 1, reason == 0))
         # used at the first step at or after both netem's tick (k + 1) and the arrival
@@ -935,6 +956,8 @@ class _Batch:
             sup = free & (w > t_tx)
             for i in np.flatnonzero(sup).tolist():
                 self.superseded |= self.g_wait_recs[int(gids[i])]
+                for e in self.g_wait_entries[int(gids[i])]:
+                    e[5] = True                     # it never radiates: it interferes with nothing
             start[sup] = w[sup]
             rest = free & ~sup
             tdma = rest & (mac == TDMA)
@@ -951,6 +974,7 @@ class _Batch:
             self.g_wait[gids[waiting]] = start[waiting]
             for i in np.flatnonzero(waiting).tolist():
                 self.g_wait_recs[int(gids[i])] = set()
+                self.g_wait_entries[int(gids[i])] = []
         on = frame_reason == 0
         air = self.r_air_ns[run_f]
         self.g_busy[gids[on]] = start[on] + air[on]
@@ -965,6 +989,61 @@ class _Batch:
                     ends.append(a + int(air[i]))
         return start, waiting
 
+    def _interfere(self, sel, run, links, t_arr, rng, bh, waiting, which, gids):
+        """``Interference.arriving`` of the receptions ``sel`` (every signal at its receiver,
+        lost at transmit or not), in submission order per receiver (senders by id); each
+        with its received power (SINR: the level or the BELLHOP in-window power, its linear
+        form), and, of a frame waiting for its slot, among what a newer frame supersedes.
+        Returns the receptions' power in dB (nan where not needed)."""
+        power = np.full(links.size, np.nan)
+        idx = np.flatnonzero(sel)
+        if not idx.size:
+            return power
+        idx = idx[np.argsort(self.k_srank[links[idx]], kind="stable")]
+        for i in idx.tolist():
+            r, link = int(run[i]), int(links[i])
+            p_lin = 0.0
+            if self.r_sinr[r]:
+                b = self.r_budget[r]
+                p_db = b.source_level_db - float(bh[0, i]) if self.r_bellhop[r] else b.level_db(float(rng[i]))
+                power[i] = p_db
+                p_lin = 10 ** (p_db / 10)
+            end = int(t_arr[i])
+            entry = [end - int(self.r_air_ns[r]), end, int(self.k_src[link]),
+                     float(rng[i]) if rng is not None else None, p_lin, False]
+            self.g_energy[int(self.k_dst[link])].append(entry)
+            w = int(which[i])
+            if waiting[w]:
+                self.g_wait_entries[int(gids[w])].append(entry)
+        return power
+
+    def _collide(self, j: int, r: int, link: int, seq: int, begin: int, end: int, power_db: float) -> int:
+        """``Interference.fate`` past half-duplex: the other senders' signals overlapping this
+        reception at its receiver (within ``interference_range_m``; not superseded) collide with
+        it (``drop``), or add to the noise of its bit-error draw (``sinr``: ``collision`` with
+        interferers, ``bit_errors`` without). 0 when it is delivered."""
+        src, dst = int(self.k_src[link]), int(self.k_dst[link])
+        energy = self.g_energy[dst]
+        if len(energy) > 32:
+            # nothing released from tick j on begins before its arrival less airtime,
+            # at or after the tick before (see _release): older signals overlap none of them
+            horizon = (j - 1) * int(self.L_dt0[dst]) - int(self.r_air_ns[r])
+            energy[:] = [e for e in energy if e[1] > horizon]
+        ir = self.r_ir[r]
+        interferers = [e for e in energy if e[0] < end and e[1] > begin and e[2] != src and not e[5]
+                       and (ir is None or e[3] is None or e[3] <= ir)]
+        if not self.r_sinr[r] or math.isnan(power_db):
+            return COLLISION if interferers else 0
+        b = self.r_budget[r]
+        i_lin = 0.0
+        for e in interferers:
+            i_lin += e[4]
+        sinr_db = power_db - 10 * math.log10(b.noise_lin + i_lin)
+        u = uniform_at(int(self.k_biterr[link]), seq)
+        if u < b.per(sinr_db, self.r_nbytes[r]):
+            return COLLISION if interferers else BIT_ERRORS
+        return 0
+
     def _release(self, j: int) -> None:
         """netem's tick ``j`` (at the end of step j - 1, once the frames of that step are in):
         the receptions it releases, their fates decided at arrival (``Interference.fate``;
@@ -973,12 +1052,11 @@ class _Batch:
         batch = self.release.pop(j, None)
         if batch is None:
             return
-        ids, run, k_sub, links, lseq, ltx, t_arr, t_begin, lg, tick = (np.concatenate(c) for c in
-                                                                         zip(*batch, strict=True))
-        live = (tick <= self.r_nsteps[run]) & ~self.r_stopped[run]
+        cols = [np.concatenate(c) for c in zip(*batch, strict=True)]
+        live = (cols[9] <= self.r_nsteps[cols[1]]) & ~self.r_stopped[cols[1]]
         if not live.all():
-            ids, run, k_sub, links, lseq, ltx, t_arr, t_begin, lg, tick = (
-                a[live] for a in (ids, run, k_sub, links, lseq, ltx, t_arr, t_begin, lg, tick))
+            cols = [a[live] for a in cols]
+        ids, run, k_sub, links, lseq, ltx, t_arr, t_begin, lg, tick, power = cols
         n = ids.size
         if not n:
             return
@@ -992,6 +1070,9 @@ class _Batch:
             at = bisect_left(starts, int(t_arr[i]))     # its transmissions begun before the last bit
             if at and ends[at - 1] > t_begin[i]:         # (disjoint, in order: the latest ends last)
                 reason[i] = HALF_DUPLEX
+        for i in np.flatnonzero((reason == 0) & self.r_coll[run]).tolist():
+            reason[i] = self._collide(j, int(run[i]), int(links[i]), int(lseq[i]), int(t_begin[i]),
+                                      int(t_arr[i]), float(power[i]))
         self.fates.append((run, k_sub, links, lseq, ltx, reason, t_arr, tick, np.ones(n, bool)))
         ok = np.flatnonzero(reason == 0)
         if ok.size:

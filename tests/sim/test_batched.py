@@ -117,7 +117,6 @@ def test_a_batch_mixing_laws_channels_paths_and_clocks_gives_each_run_its_scalar
 
 
 @pytest.mark.parametrize("override, key", [
-    ("channel.collisions=drop", "channel.collisions"),
     ("channel.arq={}", "channel.arq"),
     ("channel.fragment=true", "channel.fragment"),
     ('paths.helix={kind="waypoints", points_m=[[0.0, 0.0, 0.0], [100.0, 0.0, 0.0]]}', "paths.helix"),

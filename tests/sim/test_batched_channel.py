@@ -173,3 +173,67 @@ def test_slotted_aloha_runs_batched_as_the_scalar_engine_runs_it(paper_raw):
     modem, ideal = _same_as_scalar(scns)
     assert modem[None] and modem["superseded"] and modem["modem_busy"] and modem["half_duplex"]
     assert ideal[None] and ideal["superseded"]
+
+
+# -- collisions: fates that depend on the other frames on the air ------------------------------
+DROP, SINR = 'channel.collisions="drop"', 'channel.collisions="sinr"'
+SLOTTED = 'channel.mac={kind="slotted-aloha"}'
+def test_collisions_run_batched_as_the_scalar_engine_runs_them(paper_raw):
+    """``channel.collisions = "drop"``: a reception overlapped at its receiver by another
+    sender's signal is lost (``collision``), also a signal lost at transmit (it still
+    radiates), not a superseded one (it never radiated), not one from beyond
+    ``interference_range_m``; with ALOHA, slotted ALOHA and half-duplex beside it."""
+    scns = [sc.load(ACOUSTIC_ALOHA, ["clock.duration_s=300", "channel.half_duplex=false",
+                                     DROP, "seed=3"]),
+            sc.from_raw(paper_raw, [*BASE, DROP, PSK1, *every(1.5, 1.5),
+                                    "channel.propagation=true", "channel.bernoulli.p=0.2"]),
+            sc.from_raw(paper_raw, [*BASE, DROP, "channel.interference_range_m=6", PSK1,
+                                    *every(1.5, 1.5), SLOTTED])]
+    acoustic, paper, slotted = _same_as_scalar(scns)
+    for r in (acoustic, paper, slotted):
+        assert r[None] and r["collision"], r
+    assert paper["bernoulli"] and slotted["superseded"]
+    # the range gate let some overlaps through: fewer collisions than without it
+    [ungated] = _same_as_scalar([sc.from_raw(paper_raw, [*BASE, DROP, PSK1,
+                                                         *every(1.5, 1.5), SLOTTED])])
+    assert ungated["collision"] > slotted["collision"]
+
+
+def test_sinr_collisions_run_batched_as_the_scalar_engine_runs_them(paper_raw):
+    """``channel.collisions = "sinr"``: the interferers' received power (summed in the order
+    they arrived, as ``Interference.fate`` sums it) joins the noise of the bit-error draw,
+    decided at arrival: ``collision`` with interferers, ``bit_errors`` without."""
+    scns = [sc.from_raw(paper_raw, [*BASE, SINR, "channel.snr={}", 'channel.modem="micromodem-fsk"',
+                                    "channel.modem_params.source_level_db=64", *every(4, 3),
+                                    "channel.bernoulli.p=0.1", "seed=11"]),
+            sc.load(SHALLOW, [SINR, "channel.half_duplex=true", *every(2.0, 3.0),
+                              "clock.duration_s=300", *COARSE, "ocean.table.max_range_m=3500"])]
+    fsk, bellhop = _same_as_scalar(scns)
+    assert fsk[None] and fsk["collision"] and fsk["bit_errors"] and fsk["bernoulli"]
+    assert bellhop[None] and bellhop["collision"] and bellhop["half_duplex"]
+
+
+def test_a_batch_mixing_every_channel_feature_gives_each_run_its_scalar_trace(paper_raw, tmp_path,
+                                                                               monkeypatch):
+    """One batch of runs with different channels (the paper's abstraction, airtime and the
+    SNR chain, BELLHOP, TDMA, slotted ALOHA, half-duplex, SINR collisions) and different
+    clocks and lengths: each run's trace is its scalar run's. ``scenarios/acoustic.toml``
+    and ``scenarios/shallow-bellhop.toml`` are among them, shortened, and run batched."""
+    monkeypatch.setenv("SHOAL_CACHE_DIR", str(tmp_path / "cache"))
+    assert unsupported(sc.load(ACOUSTIC)) is None and unsupported(sc.load(SHALLOW)) is None
+    scns = [sc.from_raw(paper_raw, ["clock.duration_s=60"]),
+            sc.load(ACOUSTIC, ["clock.duration_s=200"]),
+            sc.load(ACOUSTIC_ALOHA, ["clock.duration_s=150", "seed=2"]),
+            sc.load(SHALLOW, ["clock.duration_s=100", *COARSE]),
+            sc.from_raw(paper_raw, [*BASE, 'channel.modem="micromodem-fsk"', "channel.snr={}",
+                                    "channel.modem_params.source_level_db=62", *every(4.0, 2.0),
+                                    "channel.propagation=true", "clock.dt_s=0.1", "clock.nav_rate_hz=5"]),
+            sc.from_raw(paper_raw, [*BASE, 'channel.mac={kind="slotted-aloha", guard_s=0.2}', PSK1,
+                                    *every(1.3, 1.0), DROP, "clock.duration_s=90", "seed=5"]),
+            sc.from_raw(paper_raw, [*BASE, 'channel.mac={kind="tdma", guard_s=0.1, max_range_m=50.0}', PSK1,
+                                    *every(1.0, 1.0), "channel.half_duplex=true", "channel.bernoulli.p=0.2"])]
+    reasons = Counter()
+    for r in _same_as_scalar(scns):
+        reasons |= r
+    assert set(reasons) >= {None, "outage", "burst", "bit_errors", "modem_busy", "half_duplex", "superseded",
+                            "collision", "bernoulli"}, reasons
