@@ -23,7 +23,10 @@ engine), as a user runs them: a process each, start-up, units, metrics and the t
   law, 5 s latency, Bernoulli loss: ``channel.bernoulli.p`` = 0, 0.2, 0.4, 0.6 x 3 seeds;
   ``bench/fleets.py``);
 - ``paper200``: 200 paper runs of 1000 s (``coordination.k`` = 0.05..0.15 in 20 x 10 seeds);
-- ``helix24``: 24 paper runs of 1000 s (3 vehicles on the helix; ``coordination.k`` x 3 seeds).
+- ``helix24``: 24 paper runs of 1000 s (3 vehicles on the helix; ``coordination.k`` x 3 seeds);
+- ``acoustic24``, ``acoustic200``: 24 and 200 runs of scenarios/acoustic.toml, 1000 s (the real
+  channel: airtime, Mackenzie, the SNR chain, bursts, half-duplex, SINR collisions, TDMA;
+  ``coordination.k`` x 3 and x 10 seeds). Not in the default ``--cases``.
 
 Each prints both engines' wall and CPU time (of every process the command started), the
 ratio, and the load average (``os.getloadavg``) before each command: the machine is shared,
@@ -60,6 +63,7 @@ from fleet.trace import collect  # noqa: E402
 from shoal import scenario as sc  # noqa: E402
 
 PAPER = ROOT / "scenarios" / "paper.toml"
+ACOUSTIC = ROOT / "scenarios" / "acoustic.toml"
 
 
 def scenario(i: int, n: int, duration: float) -> sc.Scenario:
@@ -89,6 +93,8 @@ CASES = {
     "line5": (None, ["--grid", "channel.bernoulli.p=0,0.2,0.4,0.6", "--seeds", "3"], 12),
     "paper200": (PAPER, ["--grid", "coordination.k=0.05:0.15:20", "--seeds", "10"], 200),
     "helix24": (PAPER, ["--grid", "coordination.k=0.05:0.15:8", "--seeds", "3"], 24),
+    "acoustic24": (ACOUSTIC, ["--grid", "coordination.k=0.05:0.15:8", "--seeds", "3"], 24),
+    "acoustic200": (ACOUSTIC, ["--grid", "coordination.k=0.05:0.15:20", "--seeds", "10"], 200),
 }
 
 

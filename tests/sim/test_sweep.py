@@ -284,23 +284,23 @@ def test_the_batched_and_the_scalar_engine_give_the_same_table(tmp_path):
 
 
 def test_auto_leaves_a_point_the_batched_engine_cannot_run_to_the_scalar_one_and_says_why(tmp_path):
-    grid = ["--grid", "channel.half_duplex=false,true", "--seeds", "2", "--set", "clock.duration_s=10"]
+    grid = ["--grid", "channel.fragment=false,true", "--seeds", "2", "--set", "clock.duration_s=10"]
     out = tmp_path / "s"
     code, stdout, stderr = _run(["sweep", str(PAPER), *grid, "--out", str(out), "-q", "--no-plots"])
     assert code == 0, stderr
     assert "(2 on the batched engine in 1 unit, 2 on the scalar engine)" in stderr
     rows = _rows(out / "runs.csv")
-    assert [(r["channel.half_duplex"], r["engine"]) for r in rows] == [
+    assert [(r["channel.fragment"], r["engine"]) for r in rows] == [
         ("false", "batched"), ("false", "batched"), ("true", "scalar"), ("true", "scalar")]
     assert stdout.splitlines()[-2:] == [
         "engines: 2 runs on the batched engine, 2 runs on the scalar engine",
-        "scalar engine for 2 runs: channel.half_duplex: half-duplex modems are scalar-only"]
+        "scalar engine for 2 runs: channel.fragment: the link layer (fragmentation) is scalar-only"]
     # --engine batched refuses, naming the point, before anything runs or is written
     code, _, stderr = _run(["sweep", str(PAPER), *grid, "--out", str(tmp_path / "b"), "--engine", "batched"])
     assert code == 2 and not (tmp_path / "b").exists()
     assert stderr.strip().splitlines() == [
-        "shoal sweep: error: --engine batched: --grid point channel.half_duplex=true: channel.half_duplex: "
-        "half-duplex modems are scalar-only (--engine auto runs such points on the scalar engine)"]
+        "shoal sweep: error: --engine batched: --grid point channel.fragment=true: channel.fragment: "
+        "the link layer (fragmentation) is scalar-only (--engine auto runs such points on the scalar engine)"]
     for bad, what in ((["--engine", "batched", "--record"], "--engine batched: --record"),
                       (["--engine", "scalar", "--batch-size", "4"], "--batch-size is the batched engine's")):
         code, _, stderr = _run(["sweep", str(PAPER), "--grid", "coordination.k=0.1,0.2", "--out",
