@@ -197,6 +197,13 @@ def test_collisions_run_batched_as_the_scalar_engine_runs_them(paper_raw):
     [ungated] = _same_as_scalar([sc.from_raw(paper_raw, [*BASE, DROP, PSK1,
                                                          *every(1.5, 1.5), SLOTTED])])
     assert ungated["collision"] > slotted["collision"]
+    # a frame superseded in its slot by a newer one from a little farther, beyond the
+    # interference range: only the superseded one (which never radiates) would have collided
+    [edge] = _same_as_scalar([sc.from_raw(paper_raw, [*BASE, DROP, PSK1, *every(0.3, 1.0),
+                                                      "clock.duration_s=150",
+                                                      'channel.mac={kind="slotted-aloha", slot_s=2.0}',
+                                                      "channel.interference_range_m=4.89", "seed=1"])])
+    assert edge[None] and edge["collision"] and edge["superseded"]
 
 
 def test_sinr_collisions_run_batched_as_the_scalar_engine_runs_them(paper_raw):
