@@ -23,10 +23,28 @@ within 1e-9 over 1000 s of the paper, every fate identical.
 
 Supported: every law and trigger with a vectorised form (the built-ins have one), the
 paper's path-following controller, helix and line paths, any fleet and hears-map, broadcast
-offsets and jitter, any model parameters and gains, and the paper's channel abstractions: a fixed
-latency, propagation off or at a constant sound speed, ``max_range_m``, periodic and
-windowed outages (fleet-wide or per link), Bernoulli and Gilbert-Elliott burst losses, on
-an ideal modem (no time on air). ``unsupported`` names what is not (the scalar engine runs it).
+offsets and jitter, any model parameters and gains, and of the channel (all but the link
+layer, ARQ and fragmentation): a fixed latency, propagation off, at a constant sound speed,
+at a sound speed of depth (Mackenzie, TEOS-10: memoised to 0.1 m as the channel does) or
+through a BELLHOP table (delay, in-window loss and late arrivals per link,
+``netem.bellhop.Table.lookup``), ``max_range_m``, periodic and windowed outages (fleet-wide
+or per link), Bernoulli and Gilbert-Elliott burst losses, any modem: its time on air (a
+frame arrives at latency + travel + airtime; a modem still on air refuses the next frame,
+``modem_busy``; a frame longer than the modem's is ``too_long``), and the SNR chain
+(``channel.snr``: level, noise, SNR -> BER -> PER by the formula or the modem's measured
+curve; ``bit_errors``, the level and PER computed per link by the scalar engine's own float
+code, ``netem.loss.LinkBudget``), the MAC (``netem.mac``: ALOHA, slotted ALOHA, TDMA; a
+frame waiting for its slot ``superseded`` by a newer one), half-duplex modems and collisions
+(``netem.interference``: ``drop``, or ``sinr``, the interferers' power summed into the noise
+of the bit-error draw in the order they arrived; within ``interference_range_m``). Fates
+decided at arrival (``half_duplex``, ``superseded``, ``collision``, SINR ``bit_errors``)
+wait, as in netem, for the tick that releases them (``AcousticChannel.final_horizon_ns``):
+each reception is released, and its fate decided, at the first step whose tick is at or past
+its arrival less the channel's finality lag; a reception released after the run's last tick
+has no fate, as in the scalar run. Per link and per reception the channel's few branchy
+parts run as Python loops over the frames of the step (BELLHOP lookups, PERs, burst chains,
+collisions), the rest as array operations. ``unsupported`` names what is not (the scalar
+engine runs it).
 
 A run that diverges (a state beyond ``agents.vehicle.LIMITS``) stops alone: its trace
 carries ``error`` (the line ``DivergedError`` says) and what it recorded until then.
@@ -34,8 +52,10 @@ carries ``error`` (the line ``DivergedError`` says) and what it recorded until t
 
 from __future__ import annotations
 
+import math
 import time
 import types
+from bisect import bisect_left
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,12 +64,15 @@ from agents import control, dynamics
 from agents import navigation as navigation_mod
 from agents.vehicle import LIMITS, DivergedError, Vehicle
 from fleet.trace import Fate, Trace, nav_times
+from netem.channel import sound_speed_mps
+from netem.loss import LinkBudget
 from shoal import paths as shoal_paths
 from shoal import scenario as sc
 from shoal.clock import s_to_ns
 from shoal.frame import FRAME_BYTES
+from shoal.modems import aloha_slot_s, tdma_slot_s
 from shoal.plugins import label, vectorised
-from shoal.rng import name_key, stream_base, uniform2_at
+from shoal.rng import name_key, stream_base, uniform2_at, uniform_at
 from shoal.rng import uniform2_at_array as _uniform2_at
 from shoal.rng import uniform_at_array as _uniform_at
 
@@ -140,6 +163,14 @@ class _Groups:
                 yield b, loc[sel], sel
 
 
+# the fates of a (frame, receiver), as codes: 0 delivered, else the reason of its drop
+REASONS = (None, "out_of_range", "outage", "bernoulli", "burst", "bit_errors", "modem_busy", "too_long",
+           "half_duplex", "superseded", "collision")
+BIT_ERRORS, MODEM_BUSY, TOO_LONG, HALF_DUPLEX, SUPERSEDED, COLLISION = (REASONS.index(r) for r in (
+    "bit_errors", "modem_busy", "too_long", "half_duplex", "superseded", "collision"))
+ALOHA, SLOTTED, TDMA = 0, 1, 2          # channel.mac.kind
+
+
 # -- what is supported -------------------------------------------------------------------
 def unsupported(scn: sc.Scenario) -> str | None:
     """None if ``run_batch`` runs ``scn`` exactly as the scalar engine does, else one line
@@ -164,18 +195,10 @@ def unsupported(scn: sc.Scenario) -> str | None:
             kind = p.__class__.__name__.removesuffix("PathCfg").lower()
             return f"paths.{name}: {kind} paths are scalar-only"
     ch = scn.channel
-    if ch.snr is not None:
-        return "channel.snr: the SNR chain is scalar-only"
-    if ch.collisions != "none":
-        return f"channel.collisions: {ch.collisions!r} collisions are scalar-only"
-    if ch.half_duplex:
-        return "channel.half_duplex: half-duplex modems are scalar-only"
-    if ch.mac.kind != "aloha":
-        return f"channel.mac.kind: {ch.mac.kind} is scalar-only"
-    if ch.modem.airtime_s(FRAME_BYTES) != 0.0 or ch.modem.max_frame_bytes < FRAME_BYTES:
-        return f"channel.modem: {ch.modem.preset!r} has time on air or a short frame; scalar-only"
-    if ch.propagation and ch.sound_speed.model != "constant":
-        return f"channel.sound_speed.model: {ch.sound_speed.model!r} is scalar-only (constant is batched)"
+    if ch.arq is not None:
+        return "channel.arq: the link layer's acks and repetitions are scalar-only"
+    if ch.fragment:
+        return "channel.fragment: the link layer (fragmentation) is scalar-only"
     return None
 
 
@@ -300,6 +323,7 @@ class _Batch:
         self.laws = _Groups([v.law for v in vehicles])
         self.triggers = _Groups([v.trigger for v in vehicles])
         L.dt_ns = _col([v.dt_ns for v in vehicles], np.int64)
+        self.L_dt0 = L.dt_ns.copy()                                   # by gid
         L.dt_s = _col([v.dt_s for v in vehicles])
         L.nav_ns = _col([v.nav_ns for v in vehicles], np.int64)
         L.next_nav = _col([v._next_nav_ns for v in vehicles], np.int64)
@@ -425,7 +449,7 @@ class _Batch:
     def _links(self, scns, lane_slots) -> None:
         """Every directed link, grouped by sender (gid order), each sender's in netem's
         fan-out order (receivers sorted by id), with its random streams and its burst chain."""
-        src, dst, slot, srank, drank, bern, burst = [], [], [], [], [], [], []
+        src, dst, slot, srank, drank, bern, burst, biterr = [], [], [], [], [], [], [], []
         per_src: dict[int, list] = {}
         for r, run in enumerate(self.runs):
             ids = run.ids
@@ -437,10 +461,11 @@ class _Batch:
                     per_src.setdefault(run.first + s, []).append(
                         (run.first + j, s_slot, rank[s], rank[j],
                          stream_base(seed, name_key("bernoulli", ids[s], ids[j])),
-                         stream_base(seed, name_key("burst", ids[s], ids[j]))))
+                         stream_base(seed, name_key("burst", ids[s], ids[j])),
+                         stream_base(seed, name_key("bit_errors", ids[s], ids[j]))))
         ptr = [0]
         for g in range(self.G):
-            for d, sl, sr, dr, b1, b2 in per_src.get(g, ()):
+            for d, sl, sr, dr, b1, b2, b3 in per_src.get(g, ()):
                 src.append(g)
                 dst.append(d)
                 slot.append(sl)
@@ -448,12 +473,14 @@ class _Batch:
                 drank.append(dr)
                 bern.append(b1)
                 burst.append(b2)
+                biterr.append(b3)
             ptr.append(len(src))
         self.k_ptr = np.array(ptr, np.int64)
         self.k_src, self.k_dst = np.array(src, np.int64), np.array(dst, np.int64)
         self.k_slot = np.array(slot, np.int64)
         self.k_srank, self.k_drank = np.array(srank, np.int64), np.array(drank, np.int64)
         self.k_bern = np.array(bern, np.uint64)
+        self.k_biterr = np.array(biterr, np.uint64)
         self.k_burst_base = burst
         self.k_bad: list[bool | None] = [None] * len(src)
         self.k_at = [0] * len(src)
@@ -463,7 +490,7 @@ class _Batch:
         ch = [s.channel for s in scns]
         self.r_nsteps = np.array([r.n_steps for r in self.runs], np.int64)
         self.r_latency = np.array([s_to_ns(c.latency_s) for c in ch], np.int64)
-        self.r_prop = np.array([c.propagation for c in ch], bool)
+        self.r_prop = np.array([c.propagation is True for c in ch], bool)
         self.r_c = np.array([c.sound_speed.c_mps for c in ch])
         self.r_maxr = np.array([np.inf if c.max_range_m is None else c.max_range_m for c in ch])
         self.r_has_maxr = np.array([c.max_range_m is not None for c in ch], bool)
@@ -471,7 +498,79 @@ class _Batch:
         self.r_burst = [c.burst for c in ch]
         self.r_has_burst = np.array([c.burst is not None for c in ch], bool)
         self.r_frames = np.zeros(len(self.runs), np.int64)
-        self.needs_range = bool(np.any(self.r_prop) or np.any(self.r_has_maxr))
+        # the modem (shoal.modems): a frame's time on air, too long for it, its bytes on air
+        air_s = [c.modem.airtime_s(FRAME_BYTES) for c in ch]
+        self.r_air_s = np.array(air_s)
+        self.r_air_ns = np.array([s_to_ns(a) for a in air_s], np.int64)
+        self.r_too_long = np.array([c.modem.max_frame_bytes < FRAME_BYTES for c in ch], bool)
+        self.r_nbytes = [c.modem.header_bytes + FRAME_BYTES for c in ch]
+        self.g_busy = np.full(self.G, -1, np.int64)          # per gid: until when its modem is on air
+        # the MAC (netem.mac): slots, each station's offset in the TDMA cycle (stations in id order)
+        kinds = {"aloha": ALOHA, "slotted-aloha": SLOTTED, "tdma": TDMA}
+        self.r_mac = np.array([kinds[c.mac.kind] for c in ch], np.int64)
+        self.r_slot_ns = np.array([s_to_ns(tdma_slot_s(c)) if c.mac.kind == "tdma" else
+                                   s_to_ns(aloha_slot_s(c)) if c.mac.kind == "slotted-aloha" else 1
+                                   for c in ch], np.int64)
+        self.g_offset = np.zeros(self.G, np.int64)
+        self.g_cycle = np.ones(self.G, np.int64)
+        for r, (run, scn) in enumerate(zip(self.runs, scns, strict=True)):
+            hears = scn.hears()
+            stations = sorted(set(hears) | {s for lst in hears.values() for s in lst})
+            for j, vid in enumerate(run.ids):
+                self.g_offset[run.first + j] = stations.index(vid) * self.r_slot_ns[r]
+                self.g_cycle[run.first + j] = self.r_slot_ns[r] * max(1, len(stations))
+        self.any_waits = bool(np.any(self.r_mac != ALOHA))
+        self.g_wait = np.full(self.G, -1, np.int64)          # the slot a frame waiting for it holds
+        self.g_wait_recs: list[set[int]] = [set() for _ in range(self.G)]    # that frame's receptions
+        self.superseded: set[int] = set()
+        self.g_wait_entries: list[list[list]] = [[] for _ in range(self.G)]
+        # collisions (netem.interference): per receiver gid, the signals arriving there, each
+        # [first bit, last bit, sender gid, range, power (linear), superseded]
+        self.r_coll = np.array([c.collisions != "none" for c in ch], bool)
+        self.any_coll = bool(self.r_coll.any())
+        self.r_sinr = np.array([c.collisions == "sinr" and c.snr is not None for c in ch], bool)
+        self.r_ir = [c.interference_range_m for c in ch]
+        self.g_energy: list[list[list]] = [[] for _ in range(self.G)]
+        # fates decided at arrival: half-duplex, superseded (TDMA, slotted ALOHA); the lag past
+        # a tick up to which they are final (AcousticChannel._finality_lag_ns; -1: no arrival fates)
+        self.r_hd = np.array([c.half_duplex for c in ch], bool)
+        self.any_hd = bool(self.r_hd.any())
+        self.g_tx: list[tuple[list[int], list[int]]] = [([], []) for _ in range(self.G)]  # (starts, ends)
+        lags = []
+        for c in ch:
+            lag = []
+            if c.mac.kind != "aloha":
+                lag.append(s_to_ns(c.latency_s) + s_to_ns(c.modem.min_airtime_s))
+            if c.collisions != "none":
+                lag.append(s_to_ns(c.latency_s))
+            if c.half_duplex:
+                lag.append(0)
+            lags.append(min(lag) if lag else -1)
+        self.r_lag = np.array(lags, np.int64)
+        self.r_lagged = self.r_lag >= 0
+        self.any_lagged = bool(self.r_lagged.any())
+        self.release: dict[int, list[tuple]] = {}            # netem tick -> the receptions it releases
+        self.r_stopped = np.zeros(len(self.runs), bool)      # diverged: it records nothing more
+        self._n_rec = 0
+        # the SNR chain (netem.loss.LinkBudget): the level, the SNR, the PER and its draw
+        self.r_budget = [LinkBudget(c.modem, c.snr) if c.snr is not None else None for c in ch]
+        self.r_snr = np.array([b is not None for b in self.r_budget], bool)
+        self.r_sl_lin = [10 ** (c.modem.source_level_db / 10) for c in ch]
+        # the sound speed of a profile (mackenzie, teos10), memoised per run as the channel does
+        self.r_varc = np.array([c.propagation is True and c.sound_speed.model != "constant" for c in ch],
+                               bool)
+        self.r_speed: list[dict[int, float]] = [{} for _ in ch]
+        # BELLHOP: the table the scalar channel looks up (netem.bellhop, memoised per process)
+        self.r_table = [None] * len(ch)
+        for r, (c, s) in enumerate(zip(ch, scns, strict=True)):
+            if c.propagation == "bellhop":
+                from netem import bellhop
+                self.r_table[r] = bellhop.channel_table(c, s.ocean)
+        self.r_bellhop = np.array([t is not None for t in self.r_table], bool)
+        self.any_bellhop = bool(self.r_bellhop.any())
+        self.needs_range = bool(np.any(self.r_prop) or np.any(self.r_has_maxr) or np.any(self.r_snr))
+        # an interference range gates interferers by their range: positions matter
+        self.needs_range |= any(c.collisions != "none" and c.interference_range_m is not None for c in ch)
         # outages: periodic per link (applies, period, up, phase) and windows
         n = len(src)
         self.o_per = np.zeros(n, bool)
@@ -582,6 +681,8 @@ class _Batch:
             tx = self._due(t, gamma)
             if tx.any():
                 self._transmit(tx, t, k, gamma)
+            if self.release:
+                self._release(k + 1)
             L.x, L.gamma = x_new, g_new
         self._finish({i for i, r in enumerate(self.runs) if r.final_gamma is None and r.error is None})
 
@@ -688,9 +789,14 @@ class _Batch:
         seq = L.seq[lanes].copy()
         t_tx = t[lanes]
         g_sent = gamma[lanes]
-        np.add.at(self.r_frames, L.run[lanes], 1)
+        run_f = L.run[lanes]
+        np.add.at(self.r_frames, run_f, 1)
         self.tx_log.append((gids, t_tx))
         L.seq[lanes] = (seq + 1) & 0xFFFFFFFF
+        # the frame's own fate (AcousticChannel.submit): too long for the modem, or refused by
+        # a modem still on air with the previous one; else on air from its start (netem.mac)
+        frame_reason = np.where(self.r_too_long[run_f], TOO_LONG, 0).astype(np.int8)
+        t_start, waiting = self._mac(gids, run_f, t_tx, frame_reason)
         # the links of these senders
         starts, stops = self.k_ptr[gids], self.k_ptr[gids + 1]
         counts = stops - starts
@@ -698,12 +804,12 @@ class _Batch:
             return
         which = np.repeat(np.arange(lanes.size), counts)
         links = np.repeat(starts - np.cumsum(counts) + counts, counts) + np.arange(counts.sum())
-        lseq, ltx, lg = seq[which], t_tx[which], g_sent[which]
+        lseq, ltx, lg, lstart = seq[which], t_tx[which], g_sent[which], t_start[which]
         run = self.k_run[links]
         src_lane = lanes[which]
         dst_lane = self.pos_of[self.k_dst[links]]
         n = links.size
-        reason = np.zeros(n, np.int8)       # 0 delivered, 1 out_of_range, 2 outage, 3 bernoulli, 4 burst
+        reason = frame_reason[which]        # 0 delivered, else an index of REASONS
         rng = None
         if self.needs_range:
             P = L.navpos
@@ -711,12 +817,31 @@ class _Batch:
             dy = P[1, dst_lane] - P[1, src_lane]
             dz = P[2, dst_lane] - P[2, src_lane]
             rng = np.sqrt(dx * dx + dy * dy + dz * dz)
-            reason[self.r_has_maxr[run] & (rng > self.r_maxr[run])] = 1
-        phase = np.mod(ltx - self.o_phase[links], self.o_period[links])
+            reason[(reason == 0) & self.r_has_maxr[run] & (rng > self.r_maxr[run])] = 1
+        bh = None
+        if self.any_bellhop:
+            # BELLHOP (netem.bellhop.Table.lookup, per link): (in-window loss, late power, first
+            # arrival) at the source's and receiver's depths and the horizontal range; beyond
+            # the table, out of range. Looked up for every receiver of a frame on air.
+            bh = np.full((3, n), np.nan)
+            bidx = np.flatnonzero((frame_reason[which] == 0) & self.r_bellhop[run])
+            rh = np.sqrt(dx[bidx] * dx[bidx] + dy[bidx] * dy[bidx])
+            beyond = []
+            for i, r, zs, zr, h in zip(bidx.tolist(), run[bidx].tolist(), P[2, src_lane[bidx]].tolist(),
+                                       P[2, dst_lane[bidx]].tolist(), rh.tolist(), strict=True):
+                got = self.r_table[r].lookup(zs, zr, h)
+                if got is None:
+                    beyond.append(i)
+                else:
+                    bh[:, i] = got
+            reason[np.array(beyond, np.int64)] = 1
+        # outages and the burst chain at the frame's start (its slot's, with TDMA)
+        phase = np.mod(lstart - self.o_phase[links], self.o_period[links])
         down = self.o_per[links] & (phase >= self.o_up[links])
         for on, start, end in self.o_windows:
-            down |= on[links] & (start[links] <= ltx) & (ltx < end[links])
+            down |= on[links] & (start[links] <= lstart) & (lstart < end[links])
         reason[(reason == 0) & down] = 2
+        arrives = reason == 0               # a signal at the receiver: with collisions, it interferes
         p = self.r_p[run]
         lossy = (reason == 0) & (p > 0.0)
         if lossy.any():
@@ -724,33 +849,259 @@ class _Batch:
             idx = np.flatnonzero(lossy)
             reason[idx[u < p[lossy]]] = 3
         for i in np.flatnonzero((reason == 0) & self.r_has_burst[run]).tolist():
-            if self._burst(self.r_burst[run[i]], int(links[i]), int(lseq[i]), int(ltx[i])):
+            if self._burst(self.r_burst[run[i]], int(links[i]), int(lseq[i]), int(lstart[i])):
                 reason[i] = 4
+        idx = np.flatnonzero((reason == 0) & self.r_snr[run] & ~self.r_sinr[run])    # SINR: at arrival
+        if idx.size:
+            # LinkBudget.bit_errors: the received level at the range, the SNR, the PER of the
+            # frame's bytes on air (each the scalar's own float code, per link), one draw
+            bhs = ([None] * idx.size if bh is None else
+                   [None if np.isnan(t[0]) else t for t in bh[:, idx].T.tolist()])
+            per = [self._per(r, d, b)
+                   for r, d, b in zip(run[idx].tolist(), rng[idx].tolist(), bhs, strict=True)]
+            u = _uniform_at(self.k_biterr[links[idx]], lseq[idx])
+            reason[idx[u < np.array(per)]] = BIT_ERRORS
         ok = reason == 0
+        # the receptions whose arrival matters: the delivered, and with collisions every signal
+        timed = (ok | (arrives & self.r_coll[run])) if self.any_coll else ok
         t_arr = np.zeros(n, np.int64)
-        if ok.any():
+        if timed.any():
             travel = np.zeros(n)
             if rng is not None:
                 prop = self.r_prop[run]
                 travel = np.where(prop, rng / self.r_c[run], 0.0)
-            t_arr = ltx + self.r_latency[run] + np.rint((travel + 0.0) * 1e9).astype(np.int64)
-            # used at the first step at or after both netem's tick (k + 1) and the arrival
-            dtl = L.dt_ns[dst_lane]
-            use = np.maximum(k + 1, -(-t_arr // dtl))
-            good = ok & (use < self.r_nsteps[run])
-            if good.any():
-                idx = np.flatnonzero(good)
-                use, kl = use[idx], links[idx]
-                items = (self.k_dst[kl], self.k_slot[kl], lg[idx], ltx[idx], t_arr[idx],
-                         np.full(idx.size, k, np.int64), self.k_srank[kl])
-                first = int(use[0])
-                if np.all(use == first):       # one fixed latency: one step of use
-                    self.schedule.setdefault(first, []).append(items)
+                vidx = np.flatnonzero(timed & self.r_varc[run])
+                if vidx.size:
+                    # a sound speed of depth (AcousticChannel._speed): at the mean of the two
+                    # depths, memoised to 0.1 m, the key as int() makes it (toward zero)
+                    depth = 0.5 * (P[2, src_lane[vidx]] + P[2, dst_lane[vidx]])
+                    keys = (depth * 10.0 + 0.5).astype(np.int64)
+                    c = [self._speed(r, key)
+                         for r, key in zip(run[vidx].tolist(), keys.tolist(), strict=True)]
+                    travel[vidx] = rng[vidx] / np.array(c)
+                if bh is not None:
+                    travel = np.where(self.r_bellhop[run], bh[2], travel)
+            travel = np.where(timed, travel, 0.0)       # (a link beyond a BELLHOP table has none)
+            on_air_ns = np.rint((travel + self.r_air_s[run]) * 1e9).astype(np.int64)
+            t_arr = lstart + self.r_latency[run] + on_air_ns
+        k_col = np.full(n, k, np.int64)
+        power = None
+        if self.any_coll:
+            power = self._interfere(timed & self.r_coll[run], run, links, t_arr, rng, bh, waiting, which,
+                                    gids)
+        lagged = ok & self.r_lagged[run] if self.any_lagged else None
+        if lagged is not None and lagged.any():
+            # fates decided at arrival (half-duplex, superseded): the receptions wait for the
+            # tick that releases them, the first at which every frame that could change them
+            # is in (AcousticChannel.final_horizon_ns: arrival <= tick + lag)
+            ok &= ~lagged
+            idx = np.flatnonzero(lagged)
+            ids = np.arange(self._n_rec, self._n_rec + idx.size)
+            self._n_rec += idx.size
+            r_l, ta = run[idx], t_arr[idx]
+            dtl = L.dt_ns[dst_lane[idx]]
+            tick = np.maximum(k + 1, -(-(ta - self.r_lag[r_l]) // dtl))
+            rec = (ids, r_l, k_col[idx], links[idx], lseq[idx], ltx[idx], ta, ta - self.r_air_ns[r_l],
+                   lg[idx], tick, np.full(idx.size, np.nan) if power is None else power[idx])
+            for j in np.unique(tick).tolist():
+                sel = tick == j
+                self.release.setdefault(j, []).append(tuple(a[sel] for a in rec))
+            if waiting.any():                  # the receptions a newer frame may supersede
+                for w in np.flatnonzero(waiting).tolist():
+                    self.g_wait_recs[int(gids[w])] = set(ids[which[idx] == w].tolist())
+            keep = ~lagged                     # decided now: drops, and other runs' deliveries
+            self.fates.append((run[keep], k_col[keep], links[keep], lseq[keep], ltx[keep], reason[keep],
+                               t_arr[keep], k_col[keep] + 1, reason[keep] == 0))
+        else:
+            self.fates.append((run, k_col, links, lseq, ltx, reason, t_arr, k_col + 1, reason == 0))
+        # used at the first step at or after both netem's tick (k + 1) and the arrival
+        if ok.any():
+            idx = np.flatnonzero(ok)
+            self._use(idx, links, lg, ltx, t_arr, k_col + 1, k_col, L.dt_ns[dst_lane], run)
+
+    def _use(self, idx, links, lg, ltx, t_arr, tick, k_sub, dtl, run) -> None:
+        """Schedule the deliveries ``idx`` (of links ``links``...) for the first step at or after
+        both the netem tick that released them and their arrival."""
+        use = np.maximum(tick[idx], -(-t_arr[idx] // dtl[idx]))
+        good = use < self.r_nsteps[run[idx]]
+        if not good.any():
+            return
+        idx, use = idx[good], use[good]
+        kl = links[idx]
+        items = (self.k_dst[kl], self.k_slot[kl], lg[idx], ltx[idx], t_arr[idx], tick[idx], k_sub[idx],
+                 self.k_srank[kl])
+        first = int(use[0])
+        if np.all(use == first):       # one fixed latency: one step of use
+            self.schedule.setdefault(first, []).append(items)
+        else:
+            for su in np.unique(use).tolist():
+                sel = use == su
+                self.schedule.setdefault(su, []).append(tuple(a[sel] for a in items))
+
+    def _mac(self, gids, run_f, t_tx, frame_reason):
+        """``Mac.start_ns`` and ``on_air`` of each lane's frame: its start (ALOHA: at once; slotted
+        ALOHA: the next slot boundary; TDMA: the sender's next slot once its modem is free),
+        ``modem_busy`` refusals set in ``frame_reason`` (not with TDMA, which waits), a frame
+        still waiting for its slot superseded by the newer one (which takes that slot), and
+        whether each frame waits for its slot. Records each sender's transmissions (half-duplex)."""
+        start = t_tx.copy()
+        busy = self.g_busy[gids]
+        free = frame_reason == 0
+        if not self.any_waits:
+            frame_reason[free & (busy > t_tx)] = MODEM_BUSY
+            waiting = np.zeros(gids.size, bool)
+        else:
+            mac = self.r_mac[run_f]
+            w = self.g_wait[gids]
+            sup = free & (w > t_tx)
+            for i in np.flatnonzero(sup).tolist():
+                self.superseded |= self.g_wait_recs[int(gids[i])]
+                for e in self.g_wait_entries[int(gids[i])]:
+                    e[5] = True                     # it never radiates: it interferes with nothing
+            start[sup] = w[sup]
+            rest = free & ~sup
+            tdma = rest & (mac == TDMA)
+            if tdma.any():
+                off, cyc = self.g_offset[gids[tdma]], self.g_cycle[gids[tdma]]
+                earliest = np.maximum(t_tx[tdma], busy[tdma])
+                start[tdma] = -(-(earliest - off) // cyc) * cyc + off
+            frame_reason[rest & (mac != TDMA) & (busy > t_tx)] = MODEM_BUSY
+            slotted = rest & (mac == SLOTTED) & (frame_reason == 0)
+            if slotted.any():
+                sl = self.r_slot_ns[run_f[slotted]]
+                start[slotted] = -(-t_tx[slotted] // sl) * sl
+            waiting = (frame_reason == 0) & (start > t_tx)
+            self.g_wait[gids[waiting]] = start[waiting]
+            for i in np.flatnonzero(waiting).tolist():
+                self.g_wait_recs[int(gids[i])] = set()
+                self.g_wait_entries[int(gids[i])] = []
+        on = frame_reason == 0
+        air = self.r_air_ns[run_f]
+        self.g_busy[gids[on]] = start[on] + air[on]
+        if self.any_hd:
+            for i in np.flatnonzero(on & self.r_hd[run_f]).tolist():
+                starts, ends = self.g_tx[int(gids[i])]
+                a = int(start[i])
+                if starts and starts[-1] == a:         # the slot of the frame it superseded
+                    ends[-1] = a + int(air[i])
                 else:
-                    for su in np.unique(use).tolist():
-                        sel = use == su
-                        self.schedule.setdefault(su, []).append(tuple(a[sel] for a in items))
-        self.fates.append((run, np.full(n, k), links, lseq, ltx, reason, t_arr))
+                    starts.append(a)
+                    ends.append(a + int(air[i]))
+        return start, waiting
+
+    def _interfere(self, sel, run, links, t_arr, rng, bh, waiting, which, gids):
+        """``Interference.arriving`` of the receptions ``sel`` (every signal at its receiver,
+        lost at transmit or not), in submission order per receiver (senders by id); each
+        with its received power (SINR: the level or the BELLHOP in-window power, its linear
+        form), and, of a frame waiting for its slot, among what a newer frame supersedes.
+        Returns the receptions' power in dB (nan where not needed)."""
+        power = np.full(links.size, np.nan)
+        idx = np.flatnonzero(sel)
+        if not idx.size:
+            return power
+        idx = idx[np.argsort(self.k_srank[links[idx]], kind="stable")]
+        for i in idx.tolist():
+            r, link = int(run[i]), int(links[i])
+            p_lin = 0.0
+            if self.r_sinr[r]:
+                b = self.r_budget[r]
+                p_db = b.source_level_db - float(bh[0, i]) if self.r_bellhop[r] else b.level_db(float(rng[i]))
+                power[i] = p_db
+                p_lin = 10 ** (p_db / 10)
+            end = int(t_arr[i])
+            entry = [end - int(self.r_air_ns[r]), end, int(self.k_src[link]),
+                     float(rng[i]) if rng is not None else None, p_lin, False]
+            self.g_energy[int(self.k_dst[link])].append(entry)
+            w = int(which[i])
+            if waiting[w]:
+                self.g_wait_entries[int(gids[w])].append(entry)
+        return power
+
+    def _collide(self, j: int, r: int, link: int, seq: int, begin: int, end: int, power_db: float) -> int:
+        """``Interference.fate`` past half-duplex: the other senders' signals overlapping this
+        reception at its receiver (within ``interference_range_m``; not superseded) collide with
+        it (``drop``), or add to the noise of its bit-error draw (``sinr``: ``collision`` with
+        interferers, ``bit_errors`` without). 0 when it is delivered."""
+        src, dst = int(self.k_src[link]), int(self.k_dst[link])
+        energy = self.g_energy[dst]
+        if len(energy) > 32:
+            # nothing released from tick j on begins before its arrival less airtime,
+            # at or after the tick before (see _release): older signals overlap none of them
+            horizon = (j - 1) * int(self.L_dt0[dst]) - int(self.r_air_ns[r])
+            energy[:] = [e for e in energy if e[1] > horizon]
+        ir = self.r_ir[r]
+        interferers = [e for e in energy if e[0] < end and e[1] > begin and e[2] != src and not e[5]
+                       and (ir is None or e[3] is None or e[3] <= ir)]
+        if not self.r_sinr[r] or math.isnan(power_db):
+            return COLLISION if interferers else 0
+        b = self.r_budget[r]
+        i_lin = 0.0
+        for e in interferers:
+            i_lin += e[4]
+        sinr_db = power_db - 10 * math.log10(b.noise_lin + i_lin)
+        u = uniform_at(int(self.k_biterr[link]), seq)
+        if u < b.per(sinr_db, self.r_nbytes[r]):
+            return COLLISION if interferers else BIT_ERRORS
+        return 0
+
+    def _release(self, j: int) -> None:
+        """netem's tick ``j`` (at the end of step j - 1, once the frames of that step are in):
+        the receptions it releases, their fates decided at arrival (``Interference.fate``;
+        ``superseded``), the deliveries scheduled for their step of use. A reception a run
+        never released (past its last tick) has no fate, as in the scalar run."""
+        batch = self.release.pop(j, None)
+        if batch is None:
+            return
+        cols = [np.concatenate(c) for c in zip(*batch, strict=True)]
+        live = (cols[9] <= self.r_nsteps[cols[1]]) & ~self.r_stopped[cols[1]]
+        if not live.all():
+            cols = [a[live] for a in cols]
+        ids, run, k_sub, links, lseq, ltx, t_arr, t_begin, lg, tick, power = cols
+        n = ids.size
+        if not n:
+            return
+        reason = np.zeros(n, np.int8)
+        if self.superseded:
+            sup = np.isin(ids, np.fromiter(self.superseded, np.int64, len(self.superseded)))
+            reason[sup] = SUPERSEDED
+            self.superseded -= set(ids[sup].tolist())
+        for i in np.flatnonzero((reason == 0) & self.r_hd[run]).tolist():
+            starts, ends = self.g_tx[int(self.k_dst[links[i]])]
+            at = bisect_left(starts, int(t_arr[i]))     # its transmissions begun before the last bit
+            if at and ends[at - 1] > t_begin[i]:         # (disjoint, in order: the latest ends last)
+                reason[i] = HALF_DUPLEX
+        for i in np.flatnonzero((reason == 0) & self.r_coll[run]).tolist():
+            reason[i] = self._collide(j, int(run[i]), int(links[i]), int(lseq[i]), int(t_begin[i]),
+                                      int(t_arr[i]), float(power[i]))
+        self.fates.append((run, k_sub, links, lseq, ltx, reason, t_arr, tick, np.ones(n, bool)))
+        ok = np.flatnonzero(reason == 0)
+        if ok.size:
+            dst_lane = self.pos_of[self.k_dst[links]]
+            ok = ok[dst_lane[ok] >= 0]
+            dtl = np.zeros(n, np.int64)
+            dtl[ok] = self.L.dt_ns[dst_lane[ok]]
+            self._use(ok, links, lg, ltx, t_arr, tick, k_sub, dtl, run)
+
+    def _per(self, r: int, rng: float, bh) -> float:
+        """The PER of run ``r``'s frame received at slant range ``rng``, or through the BELLHOP
+        cell ``bh`` (``AcousticChannel._radiate``: power = ``level_db`` or the source level less
+        the in-window loss; SNR = power - noise, the late arrivals' power added to the noise;
+        ``LinkBudget.per`` of its bytes on air)."""
+        b = self.r_budget[r]
+        if bh is None:
+            snr = b.level_db(rng) - b.noise_db
+        else:
+            power = b.source_level_db - bh[0]
+            snr = power - (b.noise_db if bh[1] <= 0.0 else
+                           10 * math.log10(b.noise_lin + self.r_sl_lin[r] * bh[1]))
+        return b.per(snr, self.r_nbytes[r])
+
+    def _speed(self, r: int, key: int) -> float:
+        memo = self.r_speed[r]
+        c = memo.get(key)
+        if c is None:
+            c = memo[key] = sound_speed_mps(self.runs[r].scn.channel, key / 10.0)
+        return c
 
     def _burst(self, b, link: int, seq: int, t_ns: int) -> bool:
         """``netem.loss.burst_loss`` for one link (its chain advances in the link's frame order)."""
@@ -770,15 +1121,16 @@ class _Batch:
 
     def _receive(self, deliveries) -> None:
         """``Coordinator.receive`` of the frames used at this step, in the order the scalar
-        vehicle takes them (by netem tick, then arrival, then submission)."""
+        vehicle takes them (by the netem tick that released them, then arrival, then submission)."""
         L = self.L
-        dst, slot, g, stamp, t_arr, k_tx, srank = (np.concatenate(c) for c in zip(*deliveries, strict=True))
+        dst, slot, g, stamp, t_arr, tick, k_tx, srank = (np.concatenate(c)
+                                                         for c in zip(*deliveries, strict=True))
         lane = self.pos_of[dst]
         keep = lane >= 0
         if not keep.all():
-            cols = (dst, slot, g, stamp, t_arr, k_tx, srank, lane)
-            dst, slot, g, stamp, t_arr, k_tx, srank, lane = (a[keep] for a in cols)
-        order = np.lexsort((srank, t_arr, k_tx, lane))
+            cols = (dst, slot, g, stamp, t_arr, tick, k_tx, srank, lane)
+            dst, slot, g, stamp, t_arr, tick, k_tx, srank, lane = (a[keep] for a in cols)
+        order = np.lexsort((srank, k_tx, t_arr, tick, lane))
         lane, slot, g, stamp, t_arr = lane[order], slot[order], g[order], stamp[order], t_arr[order]
         key = lane * max(self.D, 1) + slot
         new_first = False
@@ -828,6 +1180,7 @@ class _Batch:
                 v._diverged(int(t[first]), "|tau| [N, N m]", max(map(abs, tr)), LIMITS.force)
             except DivergedError as exc:
                 run.error = str(exc)
+                self.r_stopped[r] = True
             run.steps = int(t[first]) // run.dt_ns
         self._drop_runs(failed)
 
@@ -844,22 +1197,24 @@ class _Batch:
 
     # -- the traces ---------------------------------------------------------------------
     def traces(self, wall_s: float) -> list[Trace]:
-        reasons = np.array([None, "out_of_range", "outage", "bernoulli", "burst"], dtype=object)
-        fates = np.array(["delivered", "dropped", "dropped", "dropped", "dropped"], dtype=object)
+        reasons = np.array(REASONS, dtype=object)
+        fates = np.array(["delivered"] + ["dropped"] * (len(REASONS) - 1), dtype=object)
         names = np.array([v.id for v in self.vehicles], dtype=object)
         per_run: list[list[Fate]] = [[] for _ in self.runs]
         if self.fates:
-            run, k, links, seq, ttx, reason, tarr = (np.concatenate(c) for c in zip(*self.fates, strict=True))
+            run, k, links, seq, ttx, reason, tarr, tick, queued = (np.concatenate(c)
+                                                                   for c in zip(*self.fates, strict=True))
             dlv = reason == 0
-            # netem's order: tick by tick; in a tick the drops (in submission order: sender,
-            # then receiver, by id), then the deliveries by arrival (ties in submission order)
-            by_arrival = np.where(dlv, tarr, 0)
-            order = np.lexsort((self.k_drank[links], self.k_srank[links], by_arrival, dlv, k, run))
-            cols = (run, links, seq, ttx, reason, tarr, dlv)
-            run, links, seq, ttx, reason, tarr, dlv = (a[order] for a in cols)
+            # netem's order: tick by tick; in a tick the drops decided at transmit (in submission
+            # order: step, sender, then receiver, by id), then what the tick released by arrival
+            # (deliveries and drops decided at arrival; ties in submission order)
+            by_arrival = np.where(queued, tarr, 0)
+            order = np.lexsort((self.k_drank[links], self.k_srank[links], k, by_arrival, queued, tick, run))
+            cols = (run, links, seq, ttx, reason, tarr, dlv, queued)
+            run, links, seq, ttx, reason, tarr, dlv, queued = (a[order] for a in cols)
             t_rx = tarr.astype(object)
             t_rx[~dlv] = None
-            rows = list(zip(np.where(dlv, tarr, ttx).tolist(), names[self.k_src[links]].tolist(),
+            rows = list(zip(np.where(queued, tarr, ttx).tolist(), names[self.k_src[links]].tolist(),
                             names[self.k_dst[links]].tolist(), seq.tolist(), ttx.tolist(),
                             fates[reason].tolist(), reasons[reason].tolist(), t_rx.tolist(), strict=True))
             bounds = np.searchsorted(run, np.arange(len(self.runs) + 1))

@@ -117,11 +117,8 @@ def test_a_batch_mixing_laws_channels_paths_and_clocks_gives_each_run_its_scalar
 
 
 @pytest.mark.parametrize("override, key", [
-    ("channel.snr={}", "channel.snr"),
-    ("channel.collisions=drop", "channel.collisions"),
-    ("channel.half_duplex=true", "channel.half_duplex"),
-    ("channel.mac.kind=tdma", "channel.mac.kind"),
-    ("channel.modem=micromodem-fsk", "channel.modem"),
+    ("channel.arq={}", "channel.arq"),
+    ("channel.fragment=true", "channel.fragment"),
     ('paths.helix={kind="waypoints", points_m=[[0.0, 0.0, 0.0], [100.0, 0.0, 0.0]]}', "paths.helix"),
 ])
 def test_what_the_batched_engine_does_not_run_is_named(paper_raw, override, key):
@@ -131,13 +128,6 @@ def test_what_the_batched_engine_does_not_run_is_named(paper_raw, override, key)
     assert why is not None and why.startswith(key + ":") and "\n" not in why
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
         run_batch([sc.from_raw(paper_raw, ["clock.duration_s=10"]), scn])
-
-
-def test_mackenzie_sound_speed_is_scalar_only_with_propagation(paper_raw):
-    on = sc.from_raw(paper_raw, ["channel.propagation=true", "channel.sound_speed.model=mackenzie"])
-    off = sc.from_raw(paper_raw, ["channel.sound_speed.model=mackenzie"])
-    assert unsupported(on).startswith("channel.sound_speed.model:")
-    assert unsupported(off) is None
 
 
 @pytest.mark.parametrize("kernel", KERNELS)
