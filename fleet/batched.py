@@ -76,8 +76,24 @@ from shoal.rng import name_key, stream_base, uniform2_at, uniform_at
 from shoal.rng import uniform2_at_array as _uniform2_at
 from shoal.rng import uniform_at_array as _uniform_at
 
+
 # -- the scalar code, run on arrays -----------------------------------------------------
-_np_math = types.SimpleNamespace(sqrt=np.sqrt, cos=np.cos, sin=np.sin, log=np.log, pi=np.pi)
+def _libm(fn, nin: int = 1):
+    """``fn`` of ``math`` (libm) elementwise, as a float64 array: where numpy's own ufunc is not
+    libm's. numpy 2's log, arctan2 and arcsin take SIMD paths on AVX-512 machines (measured on
+    this one: log differs from libm's in the last bit at 36 of 100 000 points, arctan2 at 7.8 %,
+    arcsin at 8.3 %; sqrt, sin and cos at none), and a lane must do what its scalar vehicle does."""
+    ufunc = np.frompyfunc(fn, nin, 1)
+
+    def call(*args):
+        out = ufunc(*args)
+        return np.asarray(out, dtype=np.float64) if isinstance(out, np.ndarray) else float(out)
+
+    return call
+
+
+_log, _atan2, _asin = _libm(math.log), _libm(math.atan2, 2), _libm(math.asin)
+_np_math = types.SimpleNamespace(sqrt=np.sqrt, cos=np.cos, sin=np.sin, log=_log, pi=np.pi)
 
 
 def _on_arrays(fn, **names):
@@ -99,15 +115,15 @@ _quat_from_rpy = _on_arrays(dynamics.quat_from_rpy)
 def _normal_pair(base: np.ndarray, k: np.ndarray):
     """``agents.navigation.normal_pair`` elementwise: Box-Muller on the same 64-bit draws."""
     u1, u2 = _uniform2_at(base, k)
-    r = np.sqrt(-2.0 * np.log(1.0 - u1))
+    r = np.sqrt(-2.0 * _log(1.0 - u1))
     return r * np.cos(2 * np.pi * u2), r * np.sin(2 * np.pi * u2)
 
 
 def _rpy_from_quat(qw, qx, qy, qz):
     """``dynamics.rpy_from_quat`` elementwise (its clamp of asin's argument as numpy's clip)."""
-    roll = np.arctan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
-    pitch = np.arcsin(np.clip(2 * (qw * qy - qz * qx), -1.0, 1.0))
-    yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    roll = _atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+    pitch = _asin(np.clip(2 * (qw * qy - qz * qx), -1.0, 1.0))
+    yaw = _atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
     return roll, pitch, yaw
 _helix_eval = _on_arrays(shoal_paths.Helix.eval)
 _line_eval = shoal_paths.Line.eval
