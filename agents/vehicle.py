@@ -357,6 +357,10 @@ class VehicleNode:
         # plugin raised) stops alone; its token goes, so netem lets it go, and the rest go on
         self.contain = contain
         self.stopped: VehicleStopped | None = None
+        # a lockstep driver reports the window a vehicle stopped in (its last puts counted)
+        # before its token goes: it sets this, and calls ``leave()`` after that report
+        self.defer_leave = False
+        self.leaving = False
         self.heard_by = list(heard_by)
         self.end_ns = end_ns
         self.inbox = Inbox()
@@ -448,7 +452,11 @@ class VehicleNode:
             if not self.contain:
                 raise
             self.stopped = exc
-            self._leave()
+            if self.defer_leave:
+                self._unsubscribe()
+                self.leaving = True
+            else:
+                self._leave()
             return StepOutput()
         if out.nav is not None:
             self.bus.publish(self.keys.nav(self.vehicle.id), m.encode(out.nav))
@@ -490,10 +498,18 @@ class VehicleNode:
         out, self._lateness = self._lateness, []
         return out
 
-    def _leave(self) -> None:
+    def _unsubscribe(self) -> None:
         for sub in self._subs:
             sub.undeclare()
         self._subs = []
+
+    def leave(self) -> None:
+        """A stopped vehicle's token goes (after the report of its last window)."""
+        self.leaving = False
+        self._leave()
+
+    def _leave(self) -> None:
+        self._unsubscribe()
         if self._token is not None:
             self._token.undeclare()
             self._token = None

@@ -223,7 +223,9 @@ class TrackedBus:
         self.wake = wake or threading.Event()
         self.received: Counter = Counter()
         self._sent: Counter = Counter()
-        self._patterns: list[str] = []
+        self._patterns: Counter = Counter()          # keyexpr -> subscriptions alive
+        self._holders: dict[str, list] = {}          # keyexpr -> its subscriptions, the counting one first
+        self._matches: dict[str, bool] = {}          # key -> subscribed here (cleared on every change)
         self._lock = threading.Lock()
 
     def publish(self, key: str, payload: bytes) -> None:
@@ -238,24 +240,51 @@ class TrackedBus:
         return {k: n for k, n in sorted(sent.items()) if not (skip and skip(k))}
 
     def subscribe(self, keyexpr: str, callback: Callback, on_gap: GapCallback | None = None) -> Subscription:
+        """Counted once a message however many subscriptions of the same ``keyexpr`` there are
+        (a host's vehicles each subscribe to the topology: counted at each, one message looked
+        like n and a ledger stopped waiting for the rest); the first one alive counts."""
         received, lock, wake = self.received, self._lock, self.wake
+        token = object()
+        holders = self._holders
 
         def counted(key: str, payload: bytes) -> None:
             try:
                 callback(key, payload)          # enqueue first: counted means "in the inbox"
             finally:
-                with lock:
-                    received[key] += 1
+                subs = holders.get(keyexpr)
+                if subs and subs[0] is token:
+                    with lock:
+                        received[key] += 1
                 if not wake.is_set():       # a flag read: set() takes a lock and notifies
                     wake.set()
 
-        self._patterns.append(keyexpr)
-        if on_gap is None:
-            return self.inner.subscribe(keyexpr, counted)
-        return self.inner.subscribe(keyexpr, counted, on_gap)
+        with lock:
+            holders.setdefault(keyexpr, []).append(token)
+            self._patterns[keyexpr] += 1
+            self._matches.clear()
+        handle = self.inner.subscribe(keyexpr, counted) if on_gap is None else \
+            self.inner.subscribe(keyexpr, counted, on_gap)
+        return _TrackedSub(self, handle, keyexpr, token)
+
+    def _undeclared(self, keyexpr: str, token) -> None:
+        """A subscription went: its key no longer counts as received here once none is left
+        (a ledger then stops waiting on it: a hosted vehicle that stopped gets no more)."""
+        with self._lock:
+            subs = self._holders.get(keyexpr, [])
+            if token in subs:
+                subs.remove(token)
+                self._patterns[keyexpr] -= 1
+                if not subs:
+                    del self._holders[keyexpr], self._patterns[keyexpr]
+                self._matches.clear()
 
     def subscribes_to(self, key: str) -> bool:
-        return any(keyexpr_matches(p, key) for p in self._patterns)
+        hit = self._matches.get(key)
+        if hit is None:
+            with self._lock:
+                patterns = list(self._patterns)
+            hit = self._matches[key] = any(keyexpr_matches(p, key) for p in patterns)
+        return hit
 
     def received_on(self, key: str) -> int:
         with self._lock:
@@ -288,6 +317,17 @@ class TrackedBus:
         self.inner.close()
 
 
+class _TrackedSub:
+    __slots__ = ("_bus", "_handle", "_keyexpr", "_token")
+
+    def __init__(self, bus: TrackedBus, handle, keyexpr: str, token) -> None:
+        self._bus, self._handle, self._keyexpr, self._token = bus, handle, keyexpr, token
+
+    def undeclare(self) -> None:
+        self._handle.undeclare()
+        self._bus._undeclared(self._keyexpr, self._token)
+
+
 class Ledger:
     """What peers said they sent against what arrived, on the keys this process receives.
 
@@ -299,20 +339,28 @@ class Ledger:
     def __init__(self, bus: TrackedBus) -> None:
         self.bus = bus
         self.expected: Counter = Counter()
+        # the keys that may still owe messages: counts only grow, so a key found complete stays
+        # so until a new report names it (a fleet of 1000 has ~4000 keys; looking at all of them
+        # at every check made a big lockstep run O(n^2))
+        self._pending: set[str] = set()
 
     def expect(self, sent: dict[str, int]) -> None:
         for key, n in sent.items():
-            if self.bus.subscribes_to(key):
+            if n and self.bus.subscribes_to(key):
                 self.expected[key] += n
+                self._pending.add(key)
 
     def missing(self, keys=None) -> dict[str, int]:
-        out = {}
-        for key, n in self.expected.items():
+        out, done = {}, []
+        for key in self._pending:
             if keys is not None and key not in keys:
                 continue
-            short = n - self.bus.received_on(key)
-            if short > 0:
+            short = self.expected[key] - self.bus.received_on(key)
+            if short > 0 and self.bus.subscribes_to(key):     # nobody here receives it any more: not owed
                 out[key] = short
+            else:
+                done.append(key)
+        self._pending.difference_update(done)
         return out
 
     def write_off(self, missing: dict[str, int]) -> None:
@@ -338,9 +386,12 @@ class RoutedBus:
         if not key.startswith(self._prefix):
             return self.common
         parts = key[len(self._prefix):].split("/")
-        ident = parts[0]
-        if ident in ("alive", "lockstep", "clock") and len(parts) >= 2:
-            ident = parts[-1]
+        if len(parts) == 3 and (parts[0] == "alive" or parts[:2] == ["lockstep", "done"]):
+            ident = parts[2]                                     # alive/<role>/<id>, lockstep/done/<id>
+        elif parts[0] == "clock" and len(parts) == 2:            # a follower's clock/<id>
+            ident = parts[1]
+        else:                                                    # <id>/... (ids are never
+            ident = parts[0]                                     # alive, lockstep, clock)
         return self.buses.get(ident, self.common)
 
     def publish(self, key: str, payload: bytes) -> None:

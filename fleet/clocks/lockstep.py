@@ -53,6 +53,7 @@ SAY_SLOW_S = 5.0           # netem names the slow participants this often while 
 ANNOUNCED_WAIT_S = 10.0    # a Done came: what it announced was published before it, on the same
 #                            link; still missing this long after, it was lost (or never existed)
 HELLO_EVERY_S = 1.0
+MANY_MEMBERS = 50          # netem takes the reports of a window with more members in batches
 MISSING_POLL_S = 0.002     # messages a report announced are on their way: look again this soon
 BATCH_S = 0.002            # an observer takes what is arriving in batches: at full speed a recorder
 #                            gets ~10 000 messages a second, and a check after each cost more than
@@ -223,8 +224,13 @@ class LockstepCoordinator:
         said = began
         since: dict[str, float] = {}      # sender -> when it first owed announced messages
         let_go: set[str] = set()
+        many = len(members) > MANY_MEMBERS
         while not stop.is_set():
             wake.clear()
+            if many:
+                # the reports of a big fleet come by the hundred: take them in batches (a scan of
+                # every member and every announced key after each one was O(n^2) a window)
+                stop.wait(BATCH_S)
             reports.take()
             alive_agents, alive_obs = presence.ids("agent"), presence.ids("recorder")
             # gone (its token: forgotten between windows, once its last Done has had time to
@@ -405,7 +411,9 @@ class LockstepParticipant:
         set_marks(self.roles, 20 * info.window_ns)     # the last 8 marks span 160 windows
         self.presence = presence
         self.reached = info.t_ns
-        self.started = False
+        self.started: set[str] = set()       # the stepped roles granted a window already
+        for role in self.stepped:
+            role.defer_leave = True          # a vehicle that stops is reported, then let go
         self.waited_s = 0.0
         self.windows = 0
 
@@ -417,7 +425,7 @@ class LockstepParticipant:
     def _ids(self) -> list[tuple[str, str]]:
         # a hosted vehicle that stopped alone (``VehicleNode.contain``) is no member any more
         return [(r.kind, r.id) for r in (*self.stepped, *self.observers)
-                if getattr(r, "stopped", None) is None]
+                if getattr(r, "stopped", None) is None or getattr(r, "leaving", False)]
 
     def _report(self, t_ns: int, seq: int, final: bool = False, hello: bool = False) -> None:
         sent = self.bus.take_sent(skip=self.keys.is_lockstep)
@@ -436,6 +444,9 @@ class LockstepParticipant:
         for kind, ident in self._ids():
             self.bus.publish(self.keys.done(ident), m.encode(m.Done(
                 t_ns=t_ns, seq=seq, role=kind, id=ident, sent=mine.get(ident, {}), final=final)))
+        for role in self.stepped:            # stopped in this window: reported, now it goes
+            if getattr(role, "leaving", False):
+                role.leave()
 
     def _hold(self, stop, ready, what: str, ledger: Ledger | None = None) -> bool:
         """Wait (writing observers' input meanwhile) until ``ready()``; after the lease,
@@ -520,8 +531,9 @@ class LockstepParticipant:
 
                 def all_in() -> bool:
                     reports.take()
+                    living = alive()             # once a check: it is a set of the whole fleet
                     return not ledger.missing() and all(
-                        v in reports.final or v not in alive() for v in last_members)
+                        v in reports.final or v not in living for v in last_members)
 
                 self._hold(stop, all_in, "the last messages of the run", ledger)
             tick_event_roles(self.roles, self.reached)
@@ -541,12 +553,14 @@ class LockstepParticipant:
         watching = [r for r in self.observers if r.id in g.observers]
         if not mine and not watching:
             return True
-        for role in mine:
-            if not self.started and role.due_ns() is not None and role.due_ns() < g.t0_ns:
+        for role in mine:       # each vehicle joins at its own first window (a host's may differ)
+            if role.id not in self.started and role.due_ns() is not None and role.due_ns() < g.t0_ns:
                 role.start_at(g.t0_ns)
                 if g.t0_ns:
                     self.log(f"{role.id}: joining at t = {g.t0_ns * 1e-9:.2f} s of simulation time")
-        self.started = True
+            self.started.add(role.id)
+        if watching:
+            self.started.add("")             # an observer's process has started too
         # netem's own (trusted: under TLS nobody else publishes them) are not written off: slow
         # ones still count for the next window
         if not self._hold(stop, lambda: not ledger.missing(), f"netem's messages of window {g.seq}"):
@@ -559,7 +573,8 @@ class LockstepParticipant:
 
             def members_done() -> bool:
                 reports.take()
-                return all(reports.reached.get(v, -1) >= g.t1_ns or v not in alive() for v in g.members) \
+                living = alive()                 # once a check (it was once a member: O(n^2))
+                return all(reports.reached.get(v, -1) >= g.t1_ns or v not in living for v in g.members) \
                     and not ledger.missing()
 
             if not self._hold(stop, members_done, f"the members' messages of window {g.seq}", ledger):

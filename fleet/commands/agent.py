@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+from collections import Counter
 from pathlib import Path
 
 from agents.vehicle import VehicleStopped
@@ -93,7 +94,7 @@ def id_range(text: str) -> list[str]:
             check_vehicle_id(i)
         except ValueError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
-    twice = sorted({i for i in out if out.count(i) > 1})
+    twice = sorted(i for i, n in Counter(out).items() if n > 1)
     if twice:
         raise argparse.ArgumentTypeError(f"named more than once: {', '.join(twice)}")
     if not out:
@@ -182,6 +183,11 @@ def hosted_scenario(args) -> tuple[sc.Scenario, list[str]]:
     if given:
         raise InputError(f"{' '.join(given)} add one new vehicle: use them with --id, not --ids "
                          "(--ids hosts vehicles the scenario has)")
+    if args.mode == "client" and args.listen and len(args.ids) > 1:
+        raise InputError("--listen with --ids as a client: each hosted vehicle has a session of its own, and "
+                         "a client needs no listener; leave --listen out")
+    if len(args.ids) == 1:
+        args._tls_id = args.ids[0]          # the one vehicle's certificate under --tls
     if args.tls and len(args.ids) > 1 and args.mode != "client":
         raise InputError("under --tls each hosted vehicle presents its own certificate, on a session of its "
                          "own: run the host as a client of its router (--mode client -e tls/HOST:PORT)")

@@ -67,7 +67,17 @@ LOUD = (EXIT_CLOCK, EXIT_WITHOUT, EXIT_LOST, EXIT_SHORT)   # what a run says it 
 SOLO_PER_CORE = 5          # --vehicles-per-process auto: one process each up to this many vehicles a
 #                             core. Measured on 2 cores (lockstep, 200 s, load 5-10): 10 vehicles 4.4 s
 #                             one each against 5.1 s in two hosts; 20 vehicles 9.6 s against 7.6 s
-SOLO_MAX = SOLO_PER_CORE * (os.cpu_count() or 1)
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (a container limited to some has fewer than the host)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+SOLO_MAX = SOLO_PER_CORE * usable_cores()
 READY_S_PER_PROCESS = 3.0   # how long netem waits for the fleet, per process (measured: 60 vehicles
 #                             on two loaded cores took ~100 s to all be there)
 BIND_ATTEMPTS = 5           # ports tried when the one chosen is taken before netem binds it
@@ -198,14 +208,15 @@ def agent_groups(ids: list[str], per_process, cores: int | None = None) -> list[
     if not ids:
         return []
     if per_process == "auto":
-        procs = max(1, cores if cores is not None else (os.cpu_count() or 1))
+        procs = max(1, cores if cores is not None else usable_cores())
         per_process = 1 if len(ids) <= SOLO_PER_CORE * procs else -(-len(ids) // procs)
     return [ids[i:i + per_process] for i in range(0, len(ids), per_process)]
 
 
 def group_name(group: list[str]) -> str:
-    """A process's name (its log file): the vehicle's id, or ``host-<first>`` for a host."""
-    return group[0] if len(group) == 1 else f"host-{group[0]}"
+    """A process's name (its log file): the vehicle's id, or ``host+<first>`` for a host (no
+    vehicle id has a '+': a host's name is never a vehicle's)."""
+    return group[0] if len(group) == 1 else f"host+{group[0]}"
 
 
 def group_argv(group: list[str]) -> list[str]:

@@ -46,9 +46,9 @@ def test_hosted_vehicles_in_lockstep_equal_shoal_sim_and_each_is_its_own_partici
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "6 vehicles in 2 agent processes (up to 4 vehicles each" in proc.stderr
     logs = tmp_path / "up.logs"
-    assert sorted(p.name for p in logs.glob("*.log")) == ["host-v0.log", "host-v4.log", "netem.log",
+    assert sorted(p.name for p in logs.glob("*.log")) == ["host+v0.log", "host+v4.log", "netem.log",
                                                           "record.log"]
-    host = (logs / "host-v0.log").read_text()
+    host = (logs / "host+v0.log").read_text()
     assert "host v0..v3: 4 vehicles in this process" in host
     assert "4 of 4 vehicles ran, 4000-4000 steps each; 0 frames used after their arrival time" in host
     live = read_recording(out)

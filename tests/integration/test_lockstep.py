@@ -220,8 +220,8 @@ def test_sixty_vehicles_in_lockstep_equal_shoal_sim(tmp_path):
     assert nav_samples(live) == nav_samples(ref)
     assert fates(live) and fates(live) == fates(ref)
     assert "going on without" not in netem_log and "is gone" not in netem_log
-    hosts = sorted(p.name for p in (tmp_path / "up.logs").glob("host-*.log"))
-    assert hosts == ["host-v0.log", "host-v30.log"] or (os.cpu_count() or 1) != 2
+    hosts = sorted(p.name for p in (tmp_path / "up.logs").glob("host+*.log"))
+    assert hosts == ["host+v0.log", "host+v30.log"] or (os.cpu_count() or 1) != 2
 
 
 def test_forged_dones_and_nav_in_a_lockstep_run_are_refused_or_said(live, tmp_path):

@@ -41,7 +41,7 @@ def test_a_fleet_is_split_one_per_process_up_to_solo_max_then_one_process_per_co
     assert [len(g) for g in agent_groups(ids[:7], 3)] == [3, 3, 1]
     assert agent_groups(ids[:3], 1) == [["v0"], ["v1"], ["v2"]]
     assert group_name(["v0"]) == "v0" and group_argv(["v0"]) == ["--id", "v0"]
-    assert group_name(["v0", "v1"]) == "host-v0" and group_argv(["v0", "v1"]) == ["--ids", "v0,v1"]
+    assert group_name(["v0", "v1"]) == "host+v0" and group_argv(["v0", "v1"]) == ["--ids", "v0,v1"]
     assert per_process_arg("auto") == "auto" and per_process_arg("12") == 12
     for bad in ("0", "x", "1.5", "5001"):
         with pytest.raises(argparse.ArgumentTypeError):
