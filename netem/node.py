@@ -278,7 +278,6 @@ class NetemNode:
 
     # -- work -------------------------------------------------------------------------
     def _apply_announce(self, msg: m.Announce) -> bool:
-        new = {k: list(v) for k, v in self.hears.items()}
         hears, heard_by = msg.hears, msg.heard_by
         if not self.open_topology:
             if heard_by:
@@ -288,7 +287,15 @@ class NetemNode:
                 if sorted(hears) != sorted(self.hears.get(msg.vehicle_id, [])):
                     self._rejected["announce_hears_closed"] += 1
                 hears = self.hears.get(msg.vehicle_id, [])
-        new[msg.vehicle_id] = [h for h in hears if h != msg.vehicle_id]
+        vid = msg.vehicle_id
+        mine = [h for h in hears if h != vid]
+        # the usual announce changes nothing (every vehicle says it once a second): seen without
+        # copying the whole map (a copy each was O(n) an announce, O(n^2) a second at 1000)
+        if self.hears.get(vid) == mine and all(other == vid or vid in self.hears.get(other, ())
+                                              for other in heard_by):
+            return False
+        new = {k: list(v) for k, v in self.hears.items()}
+        new[vid] = mine
         for other in heard_by:
             if other != msg.vehicle_id and msg.vehicle_id not in new.setdefault(other, []):
                 new[other].append(msg.vehicle_id)

@@ -63,6 +63,7 @@ def ids_arg(text: str) -> list[str]:
     return ids
 
 
+BEATS_PER_S = 100          # a host's vehicles' heartbeats (Stats and announce) a second, in all
 MAX_HOSTED = 5000          # ids one --ids may name (a typo like v0..v99999 is said, not run)
 
 
@@ -248,6 +249,11 @@ def run_hosted(args) -> int:
     own = args.mode == "client" and len(ids) > 1
     with live_session(args, fleet=scn.fleet.name, hosted=ids if own else ()) as (bus, stop):
         comp = compose(scn, bus, vehicles=ids, end_ns=s_to_ns(duration), contain=True)
+        # each vehicle's Stats and announce every second is 2n messages a second of wall time for
+        # everyone to take (the recorder writes them all): a host says them at most ~BEATS_PER_S
+        # times a second in all (a 500-vehicle host: every 5 s each)
+        for node in comp.vehicles:
+            node.heartbeat_s = max(1.0, len(ids) / BEATS_PER_S)
         log(f"{name}: {len(ids)} vehicles in this process (pid {os.getpid()}), each its own participant"
             f"{', each on its own session' if own else ', on one session'}")
         try:
