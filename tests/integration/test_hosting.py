@@ -115,7 +115,9 @@ def test_a_killed_host_loses_its_own_vehicles_only(live, tmp_path):
     assert "the lockstep run went on without v3, v4, v5" in f.log("netem")
     assert f.procs["record"].wait(timeout=120) == 0, f.log("record")
     rec = read_recording(out)
-    lost = {e.vehicle_id for _, e in rec.of_type(m.Membership) if e.change == "lost"}
+    # lost mid-run: host b's three (host a's tokens go too, at the end, once its vehicles are done)
+    lost = {e.vehicle_id for _, e in rec.of_type(m.Membership)
+            if e.change == "lost" and e.t_ns < 2400 * 10**9}
     assert lost == {"v3", "v4", "v5"}
     last = {f"v{i}": max(n.t_ns for _, n in rec.of_type(m.Nav) if n.vehicle_id == f"v{i}") for i in range(6)}
     assert all(last[f"v{i}"] == 2499_900_000_000 for i in range(3))
