@@ -93,8 +93,11 @@ def free_port() -> int:
 
 
 def port_free(port: int) -> bool:
-    """Nobody listens on 127.0.0.1:``port`` now (a hint only: it may be taken the next moment)."""
+    """Nobody listens on 127.0.0.1:``port`` now (a hint only: it may be taken the next moment).
+    SO_REUSEADDR as a listener binds: the connections of a fleet that just ended (TIME_WAIT,
+    about a minute) do not make the port look taken."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(("127.0.0.1", port))
         except OSError:

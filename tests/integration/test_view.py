@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import re
 import shutil
 import signal
 import subprocess
@@ -158,7 +159,9 @@ def test_a_page_opened_late_follows_the_fleet(tmp_path):
                              cwd=ROOT)
     bus = None
     try:
-        endpoint = wait_for_line(p, log, "netem on tcp/", 60).split("netem on ")[1].split(";")[0]
+        # "netem on tcp/127.0.0.1:PORT; logs ..." or "netem on tcp/...:PORT (port 7447 is taken ...); ..."
+        said = wait_for_line(p, log, "netem on tcp/", 60)
+        endpoint = re.search(r"netem on (tcp/127\.0\.0\.1:\d+)", said)[1]
         url = wait_for_line(p, log, "watch it at http://", 60).split("watch it at ")[1].split()[0]
         newest = [0]
         moved = threading.Event()
