@@ -77,6 +77,7 @@ class NetemNode:
         self.paced = paced_rtf is not None
         self._held: list[tuple[str, m.AcommsTx]] = []   # paced: frames waiting for their geometry
         self.positions_late = 0
+        self.ranges_unknown = 0     # paced, geometry-free: fates recorded without a late receiver's range
         self.hears = {k: list(v) for k, v in hears.items()}
         self.channel.set_topology(self.hears)
         # closed (``fleet.runtime_topology``): the scenario's vehicles hear whom it says and
@@ -235,6 +236,22 @@ class NetemNode:
                     break
         return out
 
+    def _without_stale(self, vid: str, t_ns: int, positions: dict) -> dict:
+        """Paced, on a channel whose fates no position changes: a frame released at its
+        deadline before a receiver's (or its sender's) nav at its time came would report a
+        range from an older nav, a number ``shoal sim`` never gives. Such a range is left
+        unknown (None) instead, and counted (``ranges_unknown``): the fate is the same."""
+        need = t_ns // self.nav_ns * self.nav_ns
+        stale = {v for v in positions if self._nav[v][-1][0] < need}
+        if not stale:
+            return positions
+        receivers = [v for v in self.channel.receivers_of(vid) if v in positions]
+        if vid in stale:       # the sender's position unknown: every range is
+            self.ranges_unknown += len(receivers)
+            return {}
+        self.ranges_unknown += sum(1 for v in receivers if v in stale)
+        return {v: p for v, p in positions.items() if v not in stale}
+
     def _trim_history(self, horizon_ns: int) -> None:
         """Forget nav that no frame sent from ``horizon_ns`` on can need: per vehicle, keep
         the latest entry at or before the horizon and everything after it."""
@@ -386,6 +403,8 @@ class NetemNode:
                 if self._gone:
                     self._leave_out_the_gone(tx.t_ns)
                 positions = self.positions_at(tx.t_ns, [vid, *self.channel.receivers_of(vid)])
+                if self.paced and not self.channel.geometry_matters:
+                    positions = self._without_stale(vid, tx.t_ns, positions)
                 for ev in self.channel.submit(vid, tx.seq, tx.t_ns, tx.frame, positions):
                     publish(events_key, m.encode(ev))
         released = self.channel.release(known)
@@ -434,7 +453,7 @@ class NetemNode:
                     **{f"arq_{k}": v for k, v in sorted(st.arq.items())}}
         return {"frames": st.frames, "delivered": st.delivered, "in_flight": self.channel.pending,
                 "submitted_late": self.submitted_late, "released_late": self.released_late,
-                "positions_late": self.positions_late,
+                "positions_late": self.positions_late, "ranges_unknown": self.ranges_unknown,
                 **{f"dropped_{k}": v for k, v in sorted(st.dropped.items())}, **link}
 
     def values(self) -> dict[str, float]:

@@ -768,6 +768,10 @@ def _live(rec: Recording) -> dict | None:
         "steps": total("steps"),
         "pacing_late_steps": total("pacing_late_steps"),
         "fidelity_defects": {k: total(k) for k in FIDELITY},
+        # fates recorded without a range (paced, a channel no position changes: a receiver's
+        # nav came after the frame's deadline), from the file itself: netem's last Stats of a
+        # paced run are after the recorder's end
+        "ranges_unknown": sum(1 for _, ev in rec.of_type(m.ChannelEvent) if ev.range_m is None),
     }
     if windows:
         out["windows"] = len(windows)
@@ -967,6 +971,9 @@ def format_report(rep: dict) -> str:
         bad = ", ".join(f"{n} {FIDELITY[k]}" for k, n in defects.items() if n)
         lines += ["", f"{head}: fidelity defects: " + (bad + " (the run may differ from `shoal sim`)" if bad
                                                          else "none (every frame used at its arrival time)")]
+        if live.get("ranges_unknown"):
+            lines.append(f"  {live['ranges_unknown']} fates recorded without a range (netem had no nav of "
+                         "the receiver or sender at the frame's time when it decided)")
         if live["clock"] == "paced":
             lines.append(f"  pacing jitter: {live['pacing_late_steps']} of {live['steps']} steps started "
                          "late on the wall clock (harmless: each step runs at its own simulation time)")

@@ -106,7 +106,9 @@ def run(args) -> int:
         if out.why == "end" and not lockstep:
             log(f"netem: the run ended at t = {end_ns * 1e-9:g} s")
         log(f"netem: stopped ({out.why or 'signal'}); {st.frames} frames, {st.delivered} delivered, "
-            f"dropped {dict(st.dropped)}")
+            f"dropped {dict(st.dropped)}" + (f"; {comp.medium.ranges_unknown} fates recorded without a range "
+                                              "(a receiver's nav came after the frame's deadline)"
+                                              if comp.medium.ranges_unknown else ""))
     if out.clock_refused:
         return EXIT_CLOCK
     if lockstep and out.went_without:

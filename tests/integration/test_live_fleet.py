@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import signal
 import subprocess
 import sys
 import time
 
+import msgspec
 import pytest
 from mcap.reader import make_reader
 
@@ -40,12 +42,38 @@ def test_shoal_up_reproduces_the_in_process_run(tmp_path, paper_300):
     live_rec, ref_rec = read_recording(out), read_recording(paper_300)
     navs = lambda r: sorted((n.vehicle_id, n.t_ns, n) for _, n in r.of_type(m.Nav))  # noqa: E731
     assert navs(live_rec) == navs(ref_rec)
+    # ranges too: every frame decided with its nav, or its range said unknown and counted
+    ref_rec = without_ranges(ref_rec, ranges_said_unknown(live_rec, ref_rec, proc.stderr))
     fates = lambda r: sorted((e.src, e.dst, e.seq, e) for _, e in r.of_type(m.ChannelEvent))  # noqa: E731
-    assert fates(live_rec) == fates(ref_rec)            # ranges too: every frame decided with its nav
+    assert fates(live_rec) == fates(ref_rec)
     live, ref = analyze(live_rec), analyze(ref_rec)
     assert list(live.series) == list(ref.series) == list(IDS)
     assert all_figure_data(live) == all_figure_data(ref)
     assert run_report(live.report) == run_report(ref.report)
+
+
+def without_ranges(rec, unknown: set):
+    """``rec`` with the fates and deliveries of ``unknown`` ((src, dst, seq)) rangeless."""
+    def blank(msg):
+        if isinstance(msg, m.ChannelEvent) and (msg.src, msg.dst, msg.seq) in unknown:
+            return msgspec.structs.replace(msg, range_m=None)
+        if isinstance(msg, m.AcommsRx) and (msg.src, msg.vehicle_id, msg.seq) in unknown:
+            return msgspec.structs.replace(msg, range_m=None)
+        return msg
+    return dataclasses.replace(rec, messages=[(k, blank(x)) for k, x in rec.messages]) if unknown else rec
+
+
+def ranges_said_unknown(live, ref, stderr: str) -> set:
+    """The fates a paced run recorded without the range ``shoal sim`` gives: as many as shoal
+    up's last line said (``ranges unknown``: a receiver's nav came after the frame's deadline,
+    on a loaded machine; no fate of the paper's channel depends on a range), none if it said
+    nothing."""
+    known = {(e.src, e.dst, e.seq) for _, e in ref.of_type(m.ChannelEvent) if e.range_m is not None}
+    unknown = {(e.src, e.dst, e.seq) for _, e in live.of_type(m.ChannelEvent) if e.range_m is None} & known
+    last = [ln for ln in stderr.splitlines() if "fidelity defects:" in ln][-1]
+    said = int(last.split("ranges unknown:")[1]) if "ranges unknown:" in last else 0
+    assert said == len(unknown), (last, sorted(unknown)[:10])
+    return unknown
 
 
 def run_report(report: dict) -> str:
