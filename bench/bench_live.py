@@ -20,6 +20,8 @@ Prints, each next to a baseline measured in the same run:
    60, one process per vehicle; CPU seconds of each kind of process, resident memory per
    hosted vehicle (a host's peak RSS minus an interpreter's, over its vehicles), and
    nav and fates equal to `shoal sim`.
+7. Recovery's cost: the paper and the 30-vehicle fleet in lockstep with ``--cache 0`` and the
+   default ``--cache 256``, alternated: run time, CPU of all processes, agents' peak memory.
 
 Usage: python bench/bench_live.py [--quick] [--only NAME] [--sizes 30,60,200]
 """
@@ -358,11 +360,11 @@ def bench_twenty(tmp: Path, quick: bool) -> None:
           f"late steps {late} of {steps} ({late / max(steps, 1) * 100:.2f} %)")
 
 
-def _up_measured(scenario: Path, duration_s: float, out: Path, per_process) -> dict:
+def _up_measured(scenario: Path, duration_s: float, out: Path, per_process, extra=()) -> dict:
     """``shoal up --rtf max``, sampling every child's CPU and RSS twice a second (a child's
     last sample is taken within half a second of its exit)."""
     argv = [*CLI, "up", str(scenario), "--rtf", "max", "--duration-s", str(duration_s), "--out", str(out),
-            "--no-analyze", "--no-view", "--vehicles-per-process", str(per_process)]
+            "--no-analyze", "--no-view", "--vehicles-per-process", str(per_process), *extra]
     t0 = time.perf_counter()
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     seen: dict[int, tuple[str, float, int, int]] = {}      # pid -> role, cpu, peak rss, vehicles
@@ -434,10 +436,45 @@ def bench_fleets(tmp: Path, quick: bool, sizes=(30, 60, 200)) -> None:
                   f"load {os.getloadavg()[0]:.1f}")
 
 
+def bench_cache(tmp: Path, quick: bool) -> None:
+    """7. What recovery costs: the same lockstep runs with ``--cache 0`` (plain publishers) and
+    the default ``--cache 256`` (Zenoh's advanced publishers, the recorder's subscriber with
+    recovery), alternated, two rounds each: wall time of the run, CPU of every process, the
+    worst agent process's peak resident memory."""
+    import os
+
+    from fleet.common import DEFAULT_RECOVERY
+
+    print(f"\n== 7. recovery: --cache 0 against --cache {DEFAULT_RECOVERY} (lockstep, alternated) ==")
+    rounds = 1 if quick else 2
+    for label, scenario, dur, per in (("paper", PAPER, 300.0 if quick else 1000.0, 1),
+                                      ("30 vehicles", write_fleet_toml(30, tmp / "cache30.toml"),
+                                       50.0 if quick else 200.0, "auto")):
+        res: dict[int, list] = {0: [], DEFAULT_RECOVERY: []}
+        for _ in range(rounds):
+            for n in res:
+                out = tmp / f"cache-{n}.mcap"
+                r = _up_measured(scenario, dur, out, per, ("--cache", str(n)))
+                if r["rc"] != 0:
+                    print(f"  {label}, --cache {n}: shoal up failed ({r['rc']}): {r['err'][-400:]}")
+                    continue
+                res[n].append((lockstep_run_s(out), sum(r["cpu"].values()), max(x for x, _ in r["hosts"]),
+                               os.getloadavg()[0]))
+        if not all(res.values()):
+            continue
+        (w0, c0, m0, _), (w1, c1, m1, _) = ([statistics.median(x[i] for x in v) for i in range(4)]
+                                            for v in res.values())
+        loads = ", ".join(f"{x[3]:.1f}" for v in res.values() for x in v)
+        print(f"  {label}, {dur:g} s: run {w0:.2f} s -> {w1:.2f} s ({w1 / w0:.3f}x), CPU of all processes "
+              f"{c0:.1f} s -> {c1:.1f} s ({c1 / c0:.3f}x), worst agent process peak RSS "
+              f"{m0 / 2**20:.1f} -> {m1 / 2**20:.1f} MB (medians of {rounds}; load {loads})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--only", choices=("lockstep", "fidelity", "lateness", "hop", "rtf", "twenty", "fleets"))
+    ap.add_argument("--only", choices=("lockstep", "fidelity", "lateness", "hop", "rtf", "twenty", "fleets",
+                                       "cache"))
     ap.add_argument("--sizes", default="30,60,200", help="fleet sizes of section 6 (default 30,60,200)")
     args = ap.parse_args()
     sizes = tuple(int(x) for x in args.sizes.split(","))
@@ -446,7 +483,7 @@ def main() -> None:
         for name, fn in (("lockstep", bench_lockstep), ("fidelity", bench_paced_fidelity),
                          ("lateness", bench_lateness), ("hop", bench_hop), ("rtf", bench_rtf),
                          ("twenty", bench_twenty),
-                         ("fleets", lambda t, q: bench_fleets(t, q, sizes))):
+                         ("fleets", lambda t, q: bench_fleets(t, q, sizes)), ("cache", bench_cache)):
             if args.only in (None, name):
                 fn(t, args.quick)
 

@@ -106,6 +106,28 @@ def float_arg(strictly_positive: bool, most: float = MAX_TIME_S):
     return parse
 
 
+def int_arg(lo: int, hi: int, what: str):
+    """An argparse type: a whole number from ``lo`` to ``hi`` (``what`` names it in the error)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = lo - 1
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{text!r} must be {what}, a whole number from {lo} to {hi}")
+        return value
+
+    return parse
+
+
+# --cache N: more than this many puts kept per key is memory, not recovery (a nav at 10 Hz
+# in 100 000: almost three hours)
+MAX_RECOVERY = 100_000
+# the default: every key's last 256 puts (a nav at 10 Hz: 25.6 s of the run, 1.3 s of wall time at
+# rtf 20: a session that dropped and came back; ~640 B each, 0.5 MB a vehicle: docs/SECURITY.md)
+DEFAULT_RECOVERY = 256
+
+
 def seed_arg(text: str) -> int:
     try:
         value = int(text)
@@ -270,6 +292,12 @@ def add_zenoh_args(p: argparse.ArgumentParser, *, listen: list[str], connect: li
                    help="the fleet's certificate folder (shoal certs): connect and listen only over TLS "
                    f"with mutual authentication, presenting {tls_id or 'the --id'}'s certificate; "
                    "endpoints are then tls/<host>:<port>")
+    g.add_argument("--cache", type=int_arg(0, MAX_RECOVERY, "a number of messages"),
+                   default=DEFAULT_RECOVERY, metavar="N",
+                   help="keep each key's last N messages for a subscriber that missed them (Zenoh's "
+                   "advanced publisher); the recorder asks for what it missed, so a session that "
+                   "dropped and came back within its lease loses nothing (default "
+                   f"{DEFAULT_RECOVERY}; 0: off, every loss then a recorded gap)")
     p.set_defaults(_listen_default=listen, _connect_default=connect, _tls_id=tls_id)
 
 
@@ -317,7 +345,7 @@ def zenoh_settings(args, access_control: dict | None = None, connect: list[str] 
         if not args.connect:
             connect = [ep.replace("tcp/", "tls/", 1) for ep in connect]
     return ZenohSettings(mode=args.mode, connect=connect, listen=listen, config_file=args.config, tls=tls,
-                         access_control=access_control)
+                         access_control=access_control, recovery=getattr(args, "cache", 0))
 
 
 def _open_bus(settings):

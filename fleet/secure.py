@@ -178,6 +178,9 @@ def acl(fleet: str, vehicles: list[str], *, me: str = ROUTER, peers: list[str] |
     certificate to it (a stolen key on its host) is no subject at all, so denied."""
     k = Keys(fleet)
     f = f"shoal/{fleet}"
+    # Zenoh's advanced publisher and subscriber (``--cache``) talk under each key's ``@adv``
+    # chunk, which ``**`` never matches (a verbatim chunk): named apart
+    adv = f"{f}/**/@adv/**"
     rules: list[dict] = []
     policies: list[dict] = []
     others = [p for p in (peers if peers is not None else [ROUTER]) if p != me or p == ROUTER]
@@ -191,7 +194,8 @@ def acl(fleet: str, vehicles: list[str], *, me: str = ROUTER, peers: list[str] |
     # routers pass everything of the fleet between them
     if others:
         subjects.append({"id": "routers", "cert_common_names": others})
-        policies.append({"rules": [rule("router-all", ALL_MESSAGES, [f"{f}/**"])], "subjects": ["routers"]})
+        policies.append({"rules": [rule("router-all", ALL_MESSAGES, [f"{f}/**", adv])],
+                         "subjects": ["routers"]})
 
     # what every fleet process may do: ask for the clock (netem's answer on the clock key; a
     # restarted netem asks every follower's too) and for the schemas, hear the answers, and
@@ -204,13 +208,20 @@ def acl(fleet: str, vehicles: list[str], *, me: str = ROUTER, peers: list[str] |
     ask = rule("ask", ["query"], [*clocks, *netem_answers])
     hear = rule("hear-answers", ["reply"], [*clocks, *netem_answers], flows=("egress",))
     seen = rule("declarations", ["declare_subscriber", "declare_queryable", "declare_liveliness_subscriber"],
-                [f"{f}/**"], flows=("egress",))
+                [f"{f}/**", adv], flows=("egress",))
+
+    def cache(ident: str, keys: list[str]) -> str:
+        """Recovery (``--cache``): a publisher's cache of its own keys (a queryable under each
+        key's ``@adv``, its heartbeat put there, its replies), never another's."""
+        return rule(f"{ident}-cache", ["put", "declare_queryable", "reply"],
+                    [f"{key}/@adv/**" for key in keys], flows=("ingress",))
 
     def follower(ident: str) -> str:
         return rule(f"{ident}-clock", ["declare_queryable", "reply"], [k.clock_of(ident)], flows=("ingress",))
 
     clock = rule("netem-clock", ["declare_queryable", "reply"], [k.clock], flows=("ingress",))
     # netem
+    netem_keys = [f"{f}/*/acomms/rx", k.events, k.topology, k.progress, k.netem_stats, k.window]
     subjects.append({"id": "netem", "cert_common_names": ["netem"]})
     policies.append({"subjects": ["netem"], "rules": [
         clock, ask, hear, seen,
@@ -218,8 +229,8 @@ def acl(fleet: str, vehicles: list[str], *, me: str = ROUTER, peers: list[str] |
              [f"{f}/**"], flows=("ingress",)),
         rule("netem-hear", ["put"], [f"{f}/**"], flows=("egress",)),
         rule("netem-alive", ["liveliness_token"], [f"{f}/alive/**"]),
-        rule("netem-pub", ["put"], [f"{f}/*/acomms/rx", k.events, k.topology, k.progress, k.netem_stats,
-                                    k.window], flows=("ingress",)),
+        rule("netem-pub", ["put"], netem_keys, flows=("ingress",)),
+        cache("netem", netem_keys),
         rule("netem-schemas", ["declare_queryable", "reply"], netem_answers, flows=("ingress",)),
     ]})
     # observers: the recorder and the viewer hear everything, say they are there and how
@@ -232,24 +243,30 @@ def acl(fleet: str, vehicles: list[str], *, me: str = ROUTER, peers: list[str] |
             rule(f"{obs}-hear", ["put"], [f"{f}/**"], flows=("egress",)),
             rule(f"{obs}-alive", ["liveliness_token"], [k.alive(obs, obs)]),
             rule(f"{obs}-pub", ["put"], [k.stats(obs), k.done(obs)], flows=("ingress",)),
+            cache(obs, [k.stats(obs), k.done(obs)]),
+            # an observer that missed messages asks their publishers' caches (the recorder)
+            rule(f"{obs}-recover", ["declare_subscriber", "query"], [adv], flows=("ingress",)),
+            rule(f"{obs}-recovered", ["put", "reply"], [adv], flows=("egress",)),
         ]})
     # shoal channel set: asks netem, hears its answer
     subjects.append({"id": "channel", "cert_common_names": ["channel"]})
     policies.append({"subjects": ["channel"], "rules": [
         ask, hear, seen,
         rule("channel-ask", ["put"], [k.netem_control], flows=("ingress",)),
+        cache("channel", [k.netem_control]),
         rule("channel-sub", ["declare_subscriber"], [k.events], flows=("ingress",)),
         rule("channel-hear", ["put"], [k.events], flows=("egress",)),
     ]})
     # vehicles: their own keys out; their deliveries, the clock, topology, progress, windows in
     for vid in vehicles:
         check_role_id(vid)
+        own = [k.nav(vid), k.nav_estimate(vid), k.tx(vid), k.announce(vid), k.stats(vid), k.diverged(vid),
+               k.failed(vid), k.done(vid)]
         subjects.append({"id": f"vehicle-{vid}", "cert_common_names": [vid]})
         policies.append({"subjects": [f"vehicle-{vid}"], "rules": [
             follower(vid), ask, hear, seen,
-            rule(f"{vid}-pub", ["put"], [k.nav(vid), k.nav_estimate(vid), k.tx(vid), k.announce(vid),
-                                         k.stats(vid), k.diverged(vid), k.failed(vid), k.done(vid)],
-                 flows=("ingress",)),
+            rule(f"{vid}-pub", ["put"], own, flows=("ingress",)),
+            cache(vid, own),
             rule(f"{vid}-alive", ["liveliness_token"], [k.alive("agent", vid)]),
             rule(f"{vid}-sub", ["declare_subscriber"], [k.rx(vid), k.topology, k.progress, k.window],
                  flows=("ingress",)),

@@ -35,6 +35,12 @@ DEFAULT_LEASE_MS = 5000
 # endian (docs/PROTOCOL.md, "Sequence numbers"). A subscriber that asks (``on_gap``) learns
 # of every number that never came: a message lost between two that came.
 SEQ = struct.Struct(">QQ")
+# ``recovery`` (``--cache N``): every publisher keeps its key's last N puts (Zenoh's advanced
+# publisher: a cache and a sporadic heartbeat of its latest number, sent only when it changed,
+# this often), and a subscriber that asks for gaps (the recorder) asks it for any number it
+# missed: a session that dropped and came back within its lease, a router restarted. What the
+# cache no longer holds is still a gap, recorded as before.
+RECOVERY_HEARTBEAT_S = 1.0
 
 
 class BusConfigError(ValueError):
@@ -52,6 +58,7 @@ class ZenohSettings:
     lease_ms: int = DEFAULT_LEASE_MS
     tls: dict | None = None            # ``fleet.secure.TlsFiles.zenoh_settings()``: TLS only, mutual
     access_control: dict | None = None  # a router's ACL (``fleet.secure.acl``)
+    recovery: int = 0                   # puts each publisher keeps per key for recovery (0: none)
 
     def to_config(self):
         import zenoh
@@ -65,6 +72,8 @@ class ZenohSettings:
             if plain:
                 raise BusConfigError("with --tls every endpoint is tls/<host>:<port>; "
                                      f"not {', '.join(plain)}")
+        if not isinstance(self.recovery, int) or self.recovery < 0:
+            raise BusConfigError(f"recovery {self.recovery!r} must be a whole number of messages, 0 or more")
         if self.mode not in ("peer", "client", "router"):
             raise BusConfigError(f"mode {self.mode!r} must be peer, client or router")
         if self.config_file:
@@ -121,6 +130,7 @@ class ZenohBus:
         except Exception as exc:
             raise BusConfigError(f"cannot open a zenoh session: {exc}") from None
         self._publishers: dict[str, list] = {}          # key -> [publisher, next number]
+        self.recovery = settings.recovery
         self.life = int.from_bytes(os.urandom(8), "big")
         self._lock = threading.Lock()
         self._closed = False
@@ -140,16 +150,29 @@ class ZenohBus:
                 # a slow disk under the recorder) good messages are delayed, not lost.
                 # Every put names its format and type (``shoal.protocol``): a stock
                 # Zenoh tool can tell what it got.
-                slot = self._publishers[key] = [self.session.declare_publisher(
-                    key, congestion_control=self._zenoh.CongestionControl.BLOCK,
-                    encoding=self._zenoh.Encoding(encoding_for_key(key))), 0]
+                slot = self._publishers[key] = [self._declare_publisher(key), 0]
             n = slot[1]
             slot[1] = n + 1
             slot[0].put(payload, attachment=SEQ.pack(self.life, n))
 
+    def _declare_publisher(self, key: str):
+        z = self._zenoh
+        opts = {"congestion_control": z.CongestionControl.BLOCK,
+                "encoding": z.Encoding(encoding_for_key(key))}
+        if not self.recovery:
+            return self.session.declare_publisher(key, **opts)
+        from zenoh import ext
+
+        return ext.declare_advanced_publisher(
+            self.session, key, **opts, cache=ext.CacheConfig(max_samples=self.recovery),
+            sample_miss_detection=ext.MissDetectionConfig(heartbeat=None,
+                                                          sporadic_heartbeat=RECOVERY_HEARTBEAT_S))
+
     def subscribe(self, keyexpr: str, callback: Callback, on_gap: GapCallback | None = None) -> _Handle:
         """``on_gap(key, life, first, last)``: numbers first..last of one publisher's life on
-        ``key`` never came (called on Zenoh's thread, before the message after them)."""
+        ``key`` never came (called on Zenoh's thread, before the message after them). With
+        ``recovery``, a subscriber that asks for gaps first asks the publisher for them (its
+        cache, ``RECOVERY_HEARTBEAT_S``): only what it no longer holds is a gap."""
         if on_gap is None:
             def on_sample(sample) -> None:
                 try:
@@ -177,7 +200,13 @@ class ZenohBus:
                 except Exception:
                     self.callback_errors += 1
 
-        sub = self.session.declare_subscriber(keyexpr, on_sample)
+        if on_gap is not None and self.recovery:
+            from zenoh import ext
+
+            recovery = ext.RecoveryConfig(periodic_queries=None, heartbeat=True)
+            sub = ext.declare_advanced_subscriber(self.session, keyexpr, on_sample, recovery=recovery)
+        else:
+            sub = self.session.declare_subscriber(keyexpr, on_sample)
         return _Handle(sub.undeclare)
 
     def declare_token(self, key: str) -> _Handle:

@@ -23,6 +23,7 @@ from fleet.common import (
     add_scenario_args,
     add_zenoh_args,
     float_arg,
+    int_arg,
     live_session,
     log,
     print_config,
@@ -82,14 +83,7 @@ def rate_arg(text: str) -> int:
     return value
 
 
-def clients_arg(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if not 1 <= value <= 10000:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a number of clients, 1..10000")
-    return value
+clients_arg = int_arg(1, 10000, "a number of clients")
 
 
 def id_arg(text: str) -> str:

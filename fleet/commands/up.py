@@ -18,7 +18,6 @@ orphans; their logs go to ``<out>.logs/<role>.log``.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import ctypes
 import os
@@ -34,18 +33,21 @@ from pathlib import Path
 
 from fleet import runtime
 from fleet.common import (
+    DEFAULT_RECOVERY,
     EXIT_CLOCK,
     EXIT_LOST,
     EXIT_OK,
     EXIT_RUNTIME,
     EXIT_SHORT,
     EXIT_WITHOUT,
+    MAX_RECOVERY,
     NETEM_PORT,
     InputError,
     add_scenario_args,
     cannot_write,
     float_arg,
     have_rerun,
+    int_arg,
     load_scenario,
     port_arg,
     print_config,
@@ -189,20 +191,16 @@ def register(sub) -> None:
                    f"vehicle, the emulation mode; auto (default) is 1 up to {SOLO_PER_CORE} vehicles a core "
                    f"({SOLO_MAX} here) and beyond that as many processes as cores, each hosting its share "
                    "(more processes than cores spend the run switching between them)")
+    u.add_argument("--cache", type=int_arg(0, MAX_RECOVERY, "a number of messages"),
+                   default=DEFAULT_RECOVERY, metavar="N",
+                   help="each process keeps each key's last N messages for the recorder to ask for when "
+                   f"it missed them (as the other commands' --cache; default {DEFAULT_RECOVERY}, 0: off)")
     add_scenario_args(u)
     u.set_defaults(func=run)
 
 
 def per_process_arg(text: str):
-    if text == "auto":
-        return text
-    try:
-        n = int(text)
-    except ValueError:
-        n = 0
-    if not 1 <= n <= 5000:
-        raise argparse.ArgumentTypeError(f"{text!r} is not auto or a whole number from 1 to 5000")
-    return n
+    return text if text == "auto" else int_arg(1, 5000, "auto or a number of vehicles")(text)
 
 
 def agent_groups(ids: list[str], per_process, cores: int | None = None) -> list[list[str]]:
@@ -284,6 +282,8 @@ class Status:
             dropped = sum(v for k, v in netem.counters.items() if k.startswith("dropped_")) if netem else 0
             defects = sum(self.total(k) for k in ("frames_used_late", "released_late", "submitted_late",
                                                         "positions_late"))
+            # paced, a geometry-free channel: fates netem recorded without a late receiver's range
+            unknown = netem.counters.get("ranges_unknown", 0) if netem else 0
             agents = [st for st in self.stats.values() if st.role == "agent"]
             sent = sum(st.counters.get("frames_sent", 0) for st in agents)
             gaps = [st.counters["tx_interval_min_ns"] for st in agents if "tx_interval_min_ns" in st.counters]
@@ -300,7 +300,7 @@ class Status:
             return (f"t {t_ns * 1e-9:7.1f} / {duration_s:g} s   worst coordination error {err:8.4f}   "
                     f"{tx}   frames delivered {delivered}, dropped {dropped}   "
                     f"pacing: {self.total('pacing_late_steps')} steps late (no effect)   "
-                    f"fidelity defects: {defects}")
+                    f"fidelity defects: {defects}" + (f"   ranges unknown: {unknown}" if unknown else ""))
 
 
 def _start_netem(spawn, children, logs: Path, args, argv_of) -> tuple[str, str]:
@@ -368,7 +368,9 @@ def run(args) -> int:
         logs.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise cannot_write(logs, exc) from None
-    sets = [a for o in args.overrides for a in ("--set", o)]
+    # every process keeps the same recovery cache (``--cache``: the scenario's sets are on every
+    # command line, and so is this)
+    sets = [a for o in args.overrides for a in ("--set", o)] + ["--cache", str(args.cache)]
     if args.duration_s is not None:
         sets += ["--set", f"clock.duration_s={args.duration_s!r}"]
     if args.seed is not None:

@@ -16,7 +16,7 @@ from fleet.runner import run
 from shoal import messages as m
 from shoal import scenario as sc
 from tests.integration.faultproxy import FaultProxy
-from tests.integration.fleetproc import PAPER
+from tests.integration.fleetproc import PAPER, wait_for_line
 from tests.integration.test_secure import LOCAL, ROUTER_PORT, SHORE_IP, Hosts, hosts  # noqa: F401 - the fixture
 from viz.analysis import analyze
 from viz.mcap_io import read_recording
@@ -211,3 +211,58 @@ def test_the_recorder_killed_and_restarted_in_lockstep_is_said_in_both_files(liv
     assert one["run"]["truncated"] and not one["completeness"]["complete"]
     assert not two["completeness"]["complete"]
     assert any("begins at" in x for x in two["completeness"]["missing"]), two["completeness"]
+
+
+def paced_with_the_recorder_through_proxy(live, tmp_path, recover: int):
+    """The paper, paced at rtf 10 for 300 s; the recorder a client of netem through the fault
+    proxy (a client's every message crosses its one link), its link reset once every vehicle
+    has reached t = 60 s; every process given ``--cache``."""
+    out = tmp_path / "run.mcap"
+    f = live(rtf=10.0, sets=["clock.duration_s=300"])
+    rec = ["--cache", str(recover)]
+    proxy = FaultProxy(int(f.endpoint.rsplit(":", 1)[1]))
+    wait_for_line(f.start_netem("--wait-for", "recorder", *rec), tmp_path / "netem.log", "listening on", 60)
+    f.spawn("record", ["record", "-s", str(PAPER), "-o", str(out), "--mode", "client", "-e", proxy.endpoint,
+                       *f.sets, *rec])
+    for v in IDS:
+        f.start_agent(v, *rec)
+    f.watch()
+    try:
+        f.wait_for(lambda: all(f.t_s(v) >= 60 for v in IDS), 120, "the fleet to reach t = 60 s")
+        assert proxy.reset() >= 1
+        f.wait_for(lambda: proxy.connections >= 2, 60, "the recorder to connect again")
+        codes = {name: f.procs[name].wait(timeout=180) for name in IDS}
+        # a paced run's recorder and netem go on until told (as shoal up tells them at the end)
+        codes |= {name: f.stop(name, timeout_s=60) for name in ("record", "netem")}
+    finally:
+        proxy.close()
+    return f, out, codes
+
+
+def test_the_recorders_link_reset_in_a_paced_run_loses_nothing_with_recovery(live, tmp_path):
+    """With recovery (the default, 256 messages a key): what the recorder missed while its link
+    was down (~0.25-1 s of wall time: 2.5-10 s of the run) it fetches from each publisher's
+    cache once it is back: every nav and fate of `shoal sim`, no gap, every process exit 0."""
+    f, out, codes = paced_with_the_recorder_through_proxy(live, tmp_path, 256)
+    assert set(codes.values()) == {0}, (codes, f.log("record")[-1500:])
+    rec = read_recording(out)
+    ref = tmp_path / "sim.mcap"
+    run(sc.load(PAPER, ["clock.duration_s=300"]), ref)
+    ref_rec = read_recording(ref)
+    assert not list(rec.of_type(m.Gap))
+    assert navs(rec) == navs(ref_rec) and fates(rec) == fates(ref_rec)
+    assert analyze(rec).report["completeness"]["complete"]
+
+
+def test_the_recorders_link_reset_in_a_paced_run_without_recovery_is_a_recorded_loss(live, tmp_path):
+    """The same with ``--cache 0``: the puts made while its link was down never reach it; the
+    first number after them reveals each key's loss (a ``Gap``), the recorder exits 4, and
+    the recording lacks exactly what the gaps say."""
+    f, out, codes = paced_with_the_recorder_through_proxy(live, tmp_path, 0)
+    assert codes["record"] == EXIT_LOST, f.log("record")[-1500:]
+    rec = read_recording(out)
+    gaps = [g for _, g in rec.of_type(m.Gap)]
+    lost_nav = 3 * 3000 - sum(1 for _ in rec.of_type(m.Nav))
+    nav_gaps = sum(g.missing for g in gaps if g.key.endswith("/nav"))
+    assert lost_nav > 0 and nav_gaps == lost_nav, (lost_nav, gaps)
+    assert not analyze(rec).report["completeness"]["complete"]

@@ -91,3 +91,56 @@ def test_puts_from_threads_are_numbered_without_a_gap():
     finally:
         sub.close()
         pub.close()
+
+
+def reset_while_publishing(tmp_path, recovery: int):
+    """auv1's nav put every 5 ms on one session; a subscriber that asks for gaps on another,
+    connected through a fault proxy that resets its link after 50 puts: what it got, the gaps it
+    was told of, and how many puts went out while its link was down (before it reconnected)."""
+    from tests.integration.faultproxy import FaultProxy
+
+    port = free_port()
+    pub = ZenohBus(ZenohSettings(listen=[f"tcp/127.0.0.1:{port}"], recovery=recovery))
+    proxy = FaultProxy(port)
+    sub = ZenohBus(ZenohSettings(connect=[proxy.endpoint], listen=[], recovery=recovery))
+    key = K.nav("auv1")
+    got: list[int] = []
+    gaps: list[tuple[int, int]] = []
+    try:
+        sub.subscribe(K.everything, lambda k, p: got.append(m.decode(p).t_ns // 1_000_000),
+                      on_gap=lambda k, life, a, b: gaps.append((a, b)))
+        wait_for(lambda: (pub.publish(key, m.encode(nav("auv1", 0, 0.0))), len(got) > 0)[1], 10,
+                 "the first nav to arrive")
+        during = 0
+        for i in range(1, 400):
+            if i == 50:
+                assert proxy.reset() >= 1
+            if i > 50 and proxy.connections < 2:
+                during += 1                      # its link is down: this put has no route yet
+            pub.publish(key, m.encode(nav("auv1", i * 1_000_000, 0.0)))
+            time.sleep(0.005)                    # the publisher's rate (200 Hz), not a synchronisation
+        wait_for(lambda: proxy.connections >= 2 and got and got[-1] == 399, 30, "the last put to arrive")
+        wait_for(lambda: len(set(got)) + sum(b - a + 1 for a, b in gaps) >= 400, 30,
+                 "every put to be had or said missing")
+    finally:
+        proxy.close()
+        sub.close()
+        pub.close()
+    return got, gaps, during
+
+
+def test_with_recovery_a_reset_link_loses_nothing(tmp_path):
+    """Zenoh's advanced publisher keeps each key's last puts; the subscriber that asks for gaps
+    asks it for the numbers it missed: every put arrives, once, in order, and no gap is said."""
+    got, gaps, during = reset_while_publishing(tmp_path, recovery=1000)
+    assert during > 0                            # puts went out while the link was down
+    want = list(range(1, 400))
+    tail = [t for t in got if t >= 1]
+    assert tail == want and gaps == []
+
+
+def test_without_recovery_a_reset_link_is_a_gap_said_to_the_number(tmp_path):
+    got, gaps, during = reset_while_publishing(tmp_path, recovery=0)
+    assert during > 0
+    missing = set(range(1, 400)) - set(got)
+    assert missing and sum(b - a + 1 for a, b in gaps) == len(missing)
