@@ -210,11 +210,14 @@ def acl(fleet: str, vehicles: list[str], *, me: str = ROUTER, peers: list[str] |
     seen = rule("declarations", ["declare_subscriber", "declare_queryable", "declare_liveliness_subscriber"],
                 [f"{f}/**", adv], flows=("egress",))
 
-    def cache(ident: str, keys: list[str]) -> str:
-        """Recovery (``--cache``): a publisher's cache of its own keys (a queryable under each
-        key's ``@adv``, its heartbeat put there, its replies), never another's."""
-        return rule(f"{ident}-cache", ["put", "declare_queryable", "reply"],
-                    [f"{key}/@adv/**" for key in keys], flows=("ingress",))
+    def cache(ident: str, keys: list[str]) -> list[str]:
+        """Recovery (``--cache``): a publisher's cache of its own keys, never another's: its
+        queryable and its heartbeat under each key's ``@adv``, the queries that reach it there,
+        and its replies (the cached messages, on their own keys)."""
+        under = [f"{key}/@adv/**" for key in keys]
+        return [rule(f"{ident}-cache", ["put", "declare_queryable"], under, flows=("ingress",)),
+                rule(f"{ident}-cache-asked", ["query"], under, flows=("egress",)),
+                rule(f"{ident}-cache-reply", ["reply"], [*keys, *under], flows=("ingress",))]
 
     def follower(ident: str) -> str:
         return rule(f"{ident}-clock", ["declare_queryable", "reply"], [k.clock_of(ident)], flows=("ingress",))
@@ -230,7 +233,7 @@ def acl(fleet: str, vehicles: list[str], *, me: str = ROUTER, peers: list[str] |
         rule("netem-hear", ["put"], [f"{f}/**"], flows=("egress",)),
         rule("netem-alive", ["liveliness_token"], [f"{f}/alive/**"]),
         rule("netem-pub", ["put"], netem_keys, flows=("ingress",)),
-        cache("netem", netem_keys),
+        *cache("netem", netem_keys),
         rule("netem-schemas", ["declare_queryable", "reply"], netem_answers, flows=("ingress",)),
     ]})
     # observers: the recorder and the viewer hear everything, say they are there and how
@@ -243,17 +246,19 @@ def acl(fleet: str, vehicles: list[str], *, me: str = ROUTER, peers: list[str] |
             rule(f"{obs}-hear", ["put"], [f"{f}/**"], flows=("egress",)),
             rule(f"{obs}-alive", ["liveliness_token"], [k.alive(obs, obs)]),
             rule(f"{obs}-pub", ["put"], [k.stats(obs), k.done(obs)], flows=("ingress",)),
-            cache(obs, [k.stats(obs), k.done(obs)]),
-            # an observer that missed messages asks their publishers' caches (the recorder)
+            *cache(obs, [k.stats(obs), k.done(obs)]),
+            # an observer that missed messages asks their publishers' caches (the recorder):
+            # it hears their heartbeats, and their replies come on the messages' own keys
             rule(f"{obs}-recover", ["declare_subscriber", "query"], [adv], flows=("ingress",)),
-            rule(f"{obs}-recovered", ["put", "reply"], [adv], flows=("egress",)),
+            rule(f"{obs}-heartbeats", ["put"], [adv], flows=("egress",)),
+            rule(f"{obs}-recovered", ["reply"], [f"{f}/**", adv], flows=("egress",)),
         ]})
     # shoal channel set: asks netem, hears its answer
     subjects.append({"id": "channel", "cert_common_names": ["channel"]})
     policies.append({"subjects": ["channel"], "rules": [
         ask, hear, seen,
         rule("channel-ask", ["put"], [k.netem_control], flows=("ingress",)),
-        cache("channel", [k.netem_control]),
+        *cache("channel", [k.netem_control]),
         rule("channel-sub", ["declare_subscriber"], [k.events], flows=("ingress",)),
         rule("channel-hear", ["put"], [k.events], flows=("egress",)),
     ]})
@@ -266,7 +271,7 @@ def acl(fleet: str, vehicles: list[str], *, me: str = ROUTER, peers: list[str] |
         policies.append({"subjects": [f"vehicle-{vid}"], "rules": [
             follower(vid), ask, hear, seen,
             rule(f"{vid}-pub", ["put"], own, flows=("ingress",)),
-            cache(vid, own),
+            *cache(vid, own),
             rule(f"{vid}-alive", ["liveliness_token"], [k.alive("agent", vid)]),
             rule(f"{vid}-sub", ["declare_subscriber"], [k.rx(vid), k.topology, k.progress, k.window],
                  flows=("ingress",)),

@@ -157,15 +157,12 @@ def test_a_partition_between_hosts_in_lockstep(two_hosts, cut_s):
         assert not analyze(rec).report["completeness"]["complete"]
 
 
-def test_a_router_restarted_in_a_paced_run_is_a_recorded_loss_never_a_silent_one(two_hosts):
-    """The sea's router killed (SIGKILL) and started again mid-run: the vehicles run on (a
-    paced fleet runs free without netem) and their clients reconnect. What they put while no
-    route was there is a ``Gap`` per key once their numbers come again: the recorder exits 4.
-    Measured: after the restart the sea's puts came through for about 3 s of the run and then
-    no more (the vehicles ran to the end, their tokens alive at netem): a loss at the tail,
-    which no later number reveals; the analysis says the run ended short for them."""
-    h = two_hosts
-    out = h.start_fleet(rtf=10, duration_s=200)
+def router_restarted(h, cache: int):
+    """The paper paced at rtf 10 for 200 s across two hosts over TLS, every process given
+    ``--cache``; the sea's router killed (SIGKILL) 3 s into the run and started again 2 s
+    later: the vehicles run on (a paced fleet runs free without netem) and their clients
+    reconnect. Returns the exit codes and the recording."""
+    out = h.start_fleet(rtf=10, duration_s=200, extra=["--cache", str(cache)])
     h.wait_log("netem", "clock starts", 90)
     time.sleep(3.0)                                # the fault's schedule: 3 s into the run ...
     router = h.procs["router-sea"]
@@ -175,17 +172,40 @@ def test_a_router_restarted_in_a_paced_run_is_a_recorded_loss_never_a_silent_one
     tls = ["--tls", str(h.certs), "-s", str(PAPER), "--vehicles", "auv8"]
     h.spawn("router-sea", "sea", ["router", *tls, "--host", "sea", "--peer", "shore", "-l", LOCAL,
                                   "-e", f"tls/{SHORE_IP}:{ROUTER_PORT}"])
-    for name in IDS:
-        assert h.procs[name].wait(timeout=180) == 0, h.log(name)[-1500:]
-    assert h.procs["netem"].wait(timeout=120) == 0, h.log("netem")[-1500:]
-    assert h.procs["record"].wait(timeout=120) == EXIT_LOST, h.log("record")[-1500:]
-    assert "record: data lost:" in h.log("record")
-    rec = read_recording(out)
+    codes = {name: h.procs[name].wait(timeout=180) for name in IDS}
+    codes |= {name: h.procs[name].wait(timeout=120) for name in ("netem", "record")}
+    return codes, read_recording(out)
+
+
+@pytest.mark.parametrize("cache", [0, 1000], ids=["no-cache", "cache-1000"])
+def test_a_router_restarted_in_a_paced_run_is_recovered_or_a_recorded_loss(two_hosts, cache):
+    """What the vehicles put while no route was there is either fetched again from their
+    caches (``--cache``; under TLS each role answers for its own keys' caches only) or a
+    ``Gap`` per key once their numbers come again, and the recorder exits 4: never a short
+    file that passes. Without a cache it is always a loss. With one it is a race, measured
+    in three runs of ``--cache 1000`` (the outage, 2.8 s of wall time, is 281 nav of each
+    vehicle: within the cache): twice nothing recovered, once auv2's and auv3's nav recovered
+    and auv1's not. The recorder asks the moment the first message after the outage comes,
+    which can be before the new router has passed the publisher's cache queryable on: no
+    one answers, and Zenoh does not ask again. Also seen, with and without a cache: after
+    the restart the sea's puts came through for ~3 s of the run and then no more (their
+    tokens alive at netem): a loss at the tail, which no later number reveals; the analysis
+    names each vehicle whose recording ends short."""
+    h = two_hosts
+    codes, rec = router_restarted(h, cache)
+    assert all(codes[name] == 0 for name in (*IDS, "netem")), codes
     gaps = [g for _, g in rec.of_type(m.Gap)]
+    done = analyze(rec).report["completeness"]
+    if cache and codes["record"] == 0:           # recovered: the whole run, and said so
+        assert not gaps and done["complete"]
+        per_vehicle = {v: sum(1 for _, n in rec.of_type(m.Nav) if n.vehicle_id == v) for v in IDS}
+        assert per_vehicle == dict.fromkeys(IDS, 2000)
+        return
+    assert codes["record"] == EXIT_LOST, h.log("record")[-1500:]
+    assert "record: data lost:" in h.log("record")
     keys = {g.key for g in gaps}
     assert gaps and keys <= {f"shoal/paper/{v}/{k}" for v in IDS
                              for k in ("nav", "acomms/tx", "announce", "stats")}, keys
-    done = analyze(rec).report["completeness"]
     assert not done["complete"] and done["messages_missing"] == sum(g.missing for g in gaps)
     # every vehicle whose nav stopped before the end is named: the loss at the tail is said too
     last = {v: max((n.t_ns for _, n in rec.of_type(m.Nav) if n.vehicle_id == v), default=0) for v in IDS}

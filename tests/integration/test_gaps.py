@@ -95,8 +95,9 @@ def test_puts_from_threads_are_numbered_without_a_gap():
 
 def reset_while_publishing(tmp_path, recovery: int):
     """auv1's nav put every 5 ms on one session; a subscriber that asks for gaps on another,
-    connected through a fault proxy that resets its link after 50 puts: what it got, the gaps it
-    was told of, and how many puts went out while its link was down (before it reconnected)."""
+    connected through a fault proxy that resets its link after 50 puts: the times it got, the
+    times of the puts it was told were missing, and how many puts went out while its link was
+    down (before it reconnected)."""
     from tests.integration.faultproxy import FaultProxy
 
     port = free_port()
@@ -111,7 +112,7 @@ def reset_while_publishing(tmp_path, recovery: int):
                       on_gap=lambda k, life, a, b: gaps.append((a, b)))
         wait_for(lambda: (pub.publish(key, m.encode(nav("auv1", 0, 0.0))), len(got) > 0)[1], 10,
                  "the first nav to arrive")
-        during = 0
+        during, first = 0, pub._publishers[key][1]      # the number of the put at t = 1 ms
         for i in range(1, 400):
             if i == 50:
                 assert proxy.reset() >= 1
@@ -120,13 +121,15 @@ def reset_while_publishing(tmp_path, recovery: int):
             pub.publish(key, m.encode(nav("auv1", i * 1_000_000, 0.0)))
             time.sleep(0.005)                    # the publisher's rate (200 Hz), not a synchronisation
         wait_for(lambda: proxy.connections >= 2 and got and got[-1] == 399, 30, "the last put to arrive")
-        wait_for(lambda: len(set(got)) + sum(b - a + 1 for a, b in gaps) >= 400, 30,
+        # the gaps by the puts' times (the probes before t = 1 ms, all at t = 0, left out)
+        told = lambda: {n - first + 1 for a, b in gaps for n in range(a, b + 1) if n >= first}  # noqa: E731
+        wait_for(lambda: len({t for t in got if t >= 1} | told()) >= 399, 30,
                  "every put to be had or said missing")
     finally:
         proxy.close()
         sub.close()
         pub.close()
-    return got, gaps, during
+    return got, told(), during
 
 
 def test_with_recovery_a_reset_link_loses_nothing(tmp_path):
@@ -136,11 +139,11 @@ def test_with_recovery_a_reset_link_loses_nothing(tmp_path):
     assert during > 0                            # puts went out while the link was down
     want = list(range(1, 400))
     tail = [t for t in got if t >= 1]
-    assert tail == want and gaps == []
+    assert tail == want and not gaps
 
 
 def test_without_recovery_a_reset_link_is_a_gap_said_to_the_number(tmp_path):
     got, gaps, during = reset_while_publishing(tmp_path, recovery=0)
     assert during > 0
     missing = set(range(1, 400)) - set(got)
-    assert missing and sum(b - a + 1 for a, b in gaps) == len(missing)
+    assert missing and gaps == missing           # every put that never came, said, and no other

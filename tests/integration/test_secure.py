@@ -103,11 +103,12 @@ class Hosts:
                                          "-e", f"tls/{SHORE_IP}:{ROUTER_PORT}"])
         self.wait_log("router-sea", "access control default deny", 30)
 
-    def start_fleet(self, *, rtf: float, duration_s: float, hosted: bool = False) -> Path:
+    def start_fleet(self, *, rtf: float, duration_s: float, hosted: bool = False, extra=()) -> Path:
         """Routers on both hosts; netem and the recorder on shore, the vehicles at sea (each
-        its own process, or ``hosted``: one process, each vehicle its own TLS session)."""
+        its own process, or ``hosted``: one process, each vehicle its own TLS session);
+        ``extra``: more arguments for every one of them but the routers."""
         out = self.tmp / "run.mcap"
-        dur = ["--set", f"clock.duration_s={duration_s}"]
+        dur = ["--set", f"clock.duration_s={duration_s}", *extra]
         self.routers()
         self.spawn("netem", "shore", ["netem", "-s", str(PAPER), "--rtf", str(rtf), *self.client("netem"),
                                       "--require", "recorder", "--exit-at-end", *dur])
