@@ -123,9 +123,14 @@ def int_arg(lo: int, hi: int, what: str):
 # --cache N: more than this many puts kept per key is memory, not recovery (a nav at 10 Hz
 # in 100 000: almost three hours)
 MAX_RECOVERY = 100_000
-# the default: every key's last 256 puts (a nav at 10 Hz: 25.6 s of the run, 1.3 s of wall time at
-# rtf 20: a session that dropped and came back; ~640 B each, 0.5 MB a vehicle: docs/SECURITY.md)
-DEFAULT_RECOVERY = 256
+# the default: off. 256 (a nav at 10 Hz: 25.6 s of the run, 1.3 s of wall time at rtf 20)
+# recovers a recorder's dropped link whole (docs/SECURITY.md R1), but across a router restart
+# or a vehicle's reconnection it recovered some runs and not others (a race, F7), it costs
+# ~640 B a cached put (~0.3 MB a vehicle), and the recorder's feed stopping for every key a few
+# seconds after a reconnection (seen once in CI before it, not explained) came in 2 of 6 such
+# runs with it: opt-in until that is understood
+SUGGESTED_RECOVERY = 256
+DEFAULT_RECOVERY = 0
 
 
 def seed_arg(text: str) -> int:
@@ -296,8 +301,9 @@ def add_zenoh_args(p: argparse.ArgumentParser, *, listen: list[str], connect: li
                    default=DEFAULT_RECOVERY, metavar="N",
                    help="keep each key's last N messages for a subscriber that missed them (Zenoh's "
                    "advanced publisher); the recorder asks for what it missed, so a session that "
-                   "dropped and came back within its lease loses nothing (default "
-                   f"{DEFAULT_RECOVERY}; 0: off, every loss then a recorded gap)")
+                   f"dropped and came back within its lease loses nothing (e.g. {SUGGESTED_RECOVERY}; "
+                   f"default {DEFAULT_RECOVERY}: off, every loss a recorded gap; give every process of "
+                   "a fleet the same)")
     p.set_defaults(_listen_default=listen, _connect_default=connect, _tls_id=tls_id)
 
 

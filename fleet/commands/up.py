@@ -42,6 +42,7 @@ from fleet.common import (
     EXIT_WITHOUT,
     MAX_RECOVERY,
     NETEM_PORT,
+    SUGGESTED_RECOVERY,
     InputError,
     add_scenario_args,
     cannot_write,
@@ -194,7 +195,8 @@ def register(sub) -> None:
     u.add_argument("--cache", type=int_arg(0, MAX_RECOVERY, "a number of messages"),
                    default=DEFAULT_RECOVERY, metavar="N",
                    help="each process keeps each key's last N messages for the recorder to ask for when "
-                   f"it missed them (as the other commands' --cache; default {DEFAULT_RECOVERY}, 0: off)")
+                   f"it missed them (as the other commands' --cache, e.g. {SUGGESTED_RECOVERY}; default "
+                   f"{DEFAULT_RECOVERY}: off)")
     add_scenario_args(u)
     u.set_defaults(func=run)
 

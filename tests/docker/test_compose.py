@@ -15,7 +15,7 @@ import pytest
 from composectl import Compose, wait_for
 from mcap.reader import make_reader
 
-from fleet.common import EXIT_LOST
+from fleet.common import DEFAULT_RECOVERY, EXIT_LOST
 from shoal import messages as m
 from viz.mcap_io import read_recording
 
@@ -105,9 +105,15 @@ def test_added_vehicle_joins_and_a_disconnected_vehicle_rejoins(fleet):
     for v in ("auv2", "auv3"):
         assert len(nav[v]) == int(duration * 10), v
     # auv1 went silent during the cut and is heard again after it (the times read from the
-    # file while it is written trail the fleet by about a second of wall time)
+    # file while it is written trail the fleet by about a second of wall time). Of the cut the
+    # file holds only what the recorder fetched from auv1's cache once it was back (--cache:
+    # none by default): at most its last --cache nav before the reconnect, one run of them,
+    # every 0.1 s; the rest is the gap
     t1 = [n.t_ns * 1e-9 for n in nav["auv1"]]
-    assert not [t for t in t1 if t_cut + 2.5 * rtf < t < t_back]
+    during = [t for t in t1 if t_cut + 2.5 * rtf < t < t_back]
+    assert len(during) <= DEFAULT_RECOVERY, (len(during), during[:3])
+    assert all(abs(b - a - 0.1) < 1e-6 for a, b in zip(during, during[1:], strict=False)), during
+    print(f"figures: {len(during)} nav of auv1 from the cut recovered from its cache")
     # heard again (shoal's connect retry period is at most 1 s; with Zenoh's default backoff,
     # up to 4 s, this took up to 12.7 s of wall time), then every nav to the end
     back = [t for t in t1 if t > t_back]

@@ -260,7 +260,7 @@ def paced_with_the_recorder_through_proxy(live, tmp_path, recover: int):
 
 
 def test_the_recorders_link_reset_in_a_paced_run_loses_nothing_with_recovery(live, tmp_path):
-    """With recovery (the default, 256 messages a key): what the recorder missed while its link
+    """With recovery (``--cache 256``, 256 messages a key): what the recorder missed while its link
     was down (~0.25-1 s of wall time: 2.5-10 s of the run) it fetches from each publisher's
     cache once it is back: every nav and fate of `shoal sim`, no gap, every process exit 0."""
     f, out, codes = paced_with_the_recorder_through_proxy(live, tmp_path, 256)
