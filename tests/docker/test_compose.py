@@ -59,7 +59,11 @@ def membership(rec, vid: str) -> list[tuple[float, str]]:
 
 
 def test_added_vehicle_joins_and_a_disconnected_vehicle_rejoins(fleet):
-    rtf, duration = 10.0, 800.0
+    # 1100 s: auv1, cut off from t = 150 s for 30 s of wall time, runs ahead alone (24 in γ at
+    # t = 600 s in one run) and is heard again 1-17 s of wall time after the reconnect (17 s:
+    # at t = 640 s in one CI run, which then ended at 800 s with |γ2 − γ3| = 0.165, not yet
+    # settled): the run leaves it 300 s or more to converge again
+    rtf, duration = 10.0, 1100.0
     c = fleet(rtf=rtf, opts=f"--set clock.duration_s={duration:g}")
     c("up", "-d")
     wait_for(lambda: (sim_time_s(c) or 0) >= 10, 120, "the fleet to run")
