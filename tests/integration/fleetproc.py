@@ -133,9 +133,24 @@ class LiveFleet:
         with self.cond:
             ok = self.cond.wait_for(predicate, timeout=timeout_s)
         if not ok:
-            logs = {n: self.log(n)[-600:] for n in self.procs}
-            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; logs: {logs}")
+            silent = self.dump_stacks()
+            logs = {n: self.log(n)[-600:] for n in self.procs if n not in silent}
+            stacks = {n: self.log(n)[-3000:] for n in silent}
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}; logs: {logs}; "
+                                 f"where the processes that had logged nothing were: {stacks}")
         return ok
+
+    def dump_stacks(self, timeout_s: float = 5.0) -> list[str]:
+        """Every live process whose log is empty is asked for its threads' stacks (SIGUSR1:
+        ``fleet.cli`` registers faulthandler on it), so a failure says where it was stuck.
+        Returns their names once each has written them (or ``timeout_s`` has passed)."""
+        silent = [n for n, p in self.procs.items() if p.poll() is None and not self.log(n).strip()]
+        for n in silent:
+            self.procs[n].send_signal(signal.SIGUSR1)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and not all("File " in self.log(n) for n in silent):
+            time.sleep(0.1)          # polling the logs the processes write, bounded by the deadline
+        return silent
 
     def t_s(self, vid: str) -> float:
         nav = self.nav.get(vid)
