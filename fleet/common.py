@@ -126,7 +126,7 @@ MAX_RECOVERY = 100_000
 # the default: off. 256 (a nav at 10 Hz: 25.6 s of the run, 1.3 s of wall time at rtf 20)
 # recovers a recorder's dropped link whole (docs/SECURITY.md R1), but across a router restart
 # or a vehicle's reconnection it recovered some runs and not others (a race, F7), it costs
-# ~640 B a cached put (~0.3 MB a vehicle), and the recorder's feed stopping for every key a few
+# ~640 B a cached put (~0.3 MB a vehicle), and a paced fleet freezing on netem's progress a few
 # seconds after a reconnection (seen once in CI before it, not explained) came in 2 of 6 such
 # runs with it: opt-in until that is understood
 SUGGESTED_RECOVERY = 256
